@@ -1,0 +1,254 @@
+"""The tetrahedral tree: every level of a recursively red-refined mesh in flat arrays.
+
+Layout (all levels in one set of arrays, ready to upload into Taichi fields):
+- tetrahedra of level l occupy rows level_tet_start[l] .. + level_tet_count[l];
+- the 8 children of tet t are contiguous, rows tet_first_child[t] .. + 8, in Bey's order,
+  so the descendants of a tet at any deeper level are contiguous too;
+- vertices are numbered level by level: vertices of level l (those that first
+  appear at level l) follow those of level l-1, and each such vertex (l > 0) is the
+  midpoint of its parent edge, two vertices of coarser levels.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hierarchy.mesh import MeshError, orient_positive
+from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count
+from hierarchy.refine import refine_red
+
+# Face i of a tetrahedron is the one opposite its vertex i.
+TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+
+# Below this |volume| / l_rms^3 a tetrahedron counts as degenerate (a regular one has 0.118).
+MIN_SHAPE_VOLUME = 1e-8
+
+
+@dataclass
+class EmbeddedSurface:
+    """An original surface mesh carried along by the tetrahedra that contain it.
+
+    vertices: (M, 3) rest positions, metres; faces: (K, 3) int;
+    tet: (L, M) the tet of each level that holds each vertex;
+    bary: (L, M, 4) its barycentric coordinates there (may stray slightly
+    outside [0, 1] for points just outside the voxel hull).
+    """
+    vertices: np.ndarray
+    faces: np.ndarray
+    tet: np.ndarray
+    bary: np.ndarray
+
+
+@dataclass
+class Hierarchy:
+    vertex_rest: np.ndarray          # (N, 3) float64 rest positions, metres
+    vertex_level: np.ndarray         # (N,) int32 level at which each vertex first appears
+    vertex_parent_edge: np.ndarray   # (N, 2) int32 endpoints of the parent edge; -1 for level 0
+    level_vertex_start: np.ndarray   # (L + 1,) int32: vertices of level l are [start[l], start[l+1])
+    tet_vertices: np.ndarray         # (T, 4) int32, positively oriented
+    tet_level: np.ndarray            # (T,) int32
+    tet_parent: np.ndarray           # (T,) int32; -1 at level 0
+    tet_first_child: np.ndarray      # (T,) int32; -1 at the finest level
+    tet_rest_volume: np.ndarray      # (T,) float64, m^3
+    tet_Dm_inv: np.ndarray           # (T, 3, 3) float64 inverse rest shape matrix, 1/m
+    tet_surface_faces: np.ndarray    # (T, 4) bool: face i (opposite vertex i) lies on the body surface
+    level_tet_start: np.ndarray      # (L,) int32
+    level_tet_count: np.ndarray      # (L,) int32
+    surface: EmbeddedSurface | None = field(default=None)
+
+    @property
+    def level_count(self):
+        return len(self.level_tet_count)
+
+    @property
+    def finest_level(self):
+        return self.level_count - 1
+
+    @property
+    def tet_count(self):
+        return len(self.tet_level)
+
+    @property
+    def vertex_count(self):
+        return len(self.vertex_level)
+
+    def level_tets(self, level):
+        """(count, 4) vertex indices of the tetrahedra of one level."""
+        start = self.level_tet_start[level]
+        return self.tet_vertices[start:start + self.level_tet_count[level]]
+
+    def descendants(self, tet, level):
+        """Index range [a, b) of the descendants of ``tet`` at ``level`` (>= its own)."""
+        own = self.tet_level[tet]
+        local = tet - self.level_tet_start[own]
+        k = 8 ** (level - own)
+        start = self.level_tet_start[level] + local * k
+        return start, start + k
+
+    def quality_report(self):
+        """One dict per level: counts, similarity classes, dihedral angles, volumes."""
+        rows = []
+        for level in range(self.level_count):
+            tets = self.level_tets(level)
+            angles = dihedral_angles(self.vertex_rest, tets)
+            volumes = signed_volumes(self.vertex_rest, tets)
+            rows.append(dict(
+                level=level, tets=len(tets),
+                vertices=int(self.level_vertex_start[level + 1]),
+                classes=similarity_class_count(self.vertex_rest, tets),
+                min_dihedral=float(angles.min()), max_dihedral=float(angles.max()),
+                min_quality=float(quality(self.vertex_rest, tets).min()),
+                min_volume=float(volumes.min())))
+        return rows
+
+
+def estimate_tet_count(level0_tet_count, levels):
+    """Tetrahedra over all levels, without building anything (8x per level)."""
+    return int(level0_tet_count) * (8 ** int(levels) - 1) // 7
+
+
+def validate_tet_mesh(vertices, tets, name="mesh"):
+    """Check user arrays; raise MeshError naming what is wrong."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tets = np.asarray(tets)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 4:
+        raise MeshError(f"{name}: vertices must be an (N >= 4, 3) array, got shape {vertices.shape}")
+    if not np.all(np.isfinite(vertices)):
+        raise MeshError(f"{name}: vertices contain NaN or infinity")
+    if tets.ndim != 2 or tets.shape[1] != 4 or len(tets) < 1:
+        raise MeshError(f"{name}: tets must be a (T >= 1, 4) integer array, got shape {tets.shape}")
+    if not np.issubdtype(tets.dtype, np.integer):
+        raise MeshError(f"{name}: tets must hold integer vertex indices, got {tets.dtype}")
+    if tets.min() < 0 or tets.max() >= len(vertices):
+        raise MeshError(f"{name}: tets index vertices outside 0..{len(vertices) - 1}")
+    if np.any(np.sort(tets, axis=1)[:, 1:] == np.sort(tets, axis=1)[:, :-1]):
+        raise MeshError(f"{name}: a tetrahedron repeats a vertex")
+    used = np.unique(tets)
+    if len(np.unique(vertices[used], axis=0)) < len(used):
+        raise MeshError(f"{name}: two vertices used by tetrahedra share one position")
+    x = vertices[tets]
+    edges = np.linalg.norm(x[:, [1, 2, 3, 2, 3, 3]] - x[:, [0, 0, 0, 1, 1, 2]], axis=2)
+    l_rms = np.sqrt(np.mean(edges ** 2, axis=1))
+    shape_volume = np.abs(signed_volumes(vertices, tets)) / l_rms ** 3
+    bad = np.flatnonzero(~(shape_volume > MIN_SHAPE_VOLUME))
+    if len(bad):
+        raise MeshError(f"{name}: tetrahedron {bad[0]} is flat (zero volume); {len(bad)} such in all")
+    _, counts = np.unique(face_keys(tets), return_counts=True)
+    if counts.max() > 2:
+        raise MeshError(f"{name}: a face is shared by {counts.max()} tetrahedra (overlapping or non-manifold mesh)")
+    return vertices, tets.astype(np.int32)
+
+
+def face_keys(tets):
+    """(T, 4) int64 keys of the tets' faces, equal for the same vertex triple."""
+    faces = np.sort(tets[:, TET_FACES].reshape(-1, 3), axis=1).astype(np.int64)
+    n = int(faces.max()) + 1
+    if n < 2 ** 21:  # three indices fit in one int64: a 1-D unique is much faster than axis=0
+        keys = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
+    else:
+        keys = np.unique(faces, axis=0, return_inverse=True)[1].astype(np.int64)
+    return keys.reshape(-1, 4)
+
+
+def _surface_faces(tets):
+    """(T, 4) bool: which faces of a conforming mesh appear only once."""
+    _, inverse, counts = np.unique(face_keys(tets), return_inverse=True, return_counts=True)
+    return (counts[inverse] == 1).reshape(-1, 4)
+
+
+def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh"):
+    """Refine a level-0 mesh ``levels - 1`` times into the tree.
+
+    vertices (N, 3), tets (T, 4): the level-0 mesh (validated here);
+    levels: number of levels, >= 1 (level 0 is the coarsest);
+    surface_mesh: optional (vertices, faces) to embed for rendering.
+    """
+    if int(levels) < 1:
+        raise MeshError(f"{name}: levels must be at least 1, got {levels}")
+    vertices, tets = validate_tet_mesh(vertices, tets, name)
+    # Bey's ordering rule acts on the vertex order; orient level 0 in a way
+    # that keeps Kuhn tets Kuhn-ordered, refine in Bey order, and only then
+    # re-orient every level for the FEM (which wants positive volumes).
+    bey_tets = [orient_positive(vertices, tets)]
+    parent_edges = [np.full((len(vertices), 2), -1, dtype=np.int64)]
+    level_vertex_start = [0, len(vertices)]
+    for _ in range(int(levels) - 1):
+        vertices, children, edges = refine_red(vertices, bey_tets[-1])
+        bey_tets.append(children.astype(np.int32))
+        parent_edges.append(edges)
+        level_vertex_start.append(len(vertices))
+
+    counts = np.array([len(t) for t in bey_tets], dtype=np.int32)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+    tet_vertices = np.concatenate([orient_positive(vertices, t) for t in bey_tets])
+    tet_level = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
+    local = np.arange(len(tet_level)) - starts[tet_level]
+    tet_parent = np.where(tet_level > 0, starts[np.maximum(tet_level - 1, 0)] + local // 8, -1)
+    is_finest = tet_level == len(counts) - 1
+    next_start = np.append(starts[1:], 0)[tet_level]
+    tet_first_child = np.where(is_finest, -1, next_start + 8 * local)
+
+    x = vertices[tet_vertices]
+    Dm = np.stack([x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]], axis=2)
+    vertex_level = np.repeat(np.arange(len(counts), dtype=np.int32), np.diff(level_vertex_start))
+
+    tree = Hierarchy(
+        vertex_rest=vertices,
+        vertex_level=vertex_level,
+        vertex_parent_edge=np.concatenate(parent_edges).astype(np.int32),
+        level_vertex_start=np.array(level_vertex_start, dtype=np.int32),
+        tet_vertices=tet_vertices.astype(np.int32),
+        tet_level=tet_level,
+        tet_parent=tet_parent.astype(np.int32),
+        tet_first_child=tet_first_child.astype(np.int32),
+        tet_rest_volume=np.linalg.det(Dm) / 6.0,
+        tet_Dm_inv=np.linalg.inv(Dm),
+        tet_surface_faces=np.concatenate([_surface_faces(t) for t in bey_tets]),
+        level_tet_start=starts,
+        level_tet_count=counts,
+    )
+    # The surface flags were computed on Bey-ordered rows; map them to the re-oriented order.
+    tree.tet_surface_faces = _reorder_face_flags(np.concatenate(bey_tets), tet_vertices, tree.tet_surface_faces)
+    if surface_mesh is not None:
+        tree.surface = embed_surface(tree, *surface_mesh)
+    return tree
+
+
+def _reorder_face_flags(bey_tets, oriented_tets, flags):
+    """Face i is 'opposite vertex i', so flags follow their vertex through the re-orientation."""
+    swapped = np.any(bey_tets != oriented_tets, axis=1)
+    out = flags.copy()
+    out[swapped] = flags[swapped][:, [0, 3, 2, 1]]
+    return out
+
+
+def barycentric(points, corners):
+    """Barycentric coordinates (..., 4) of points (..., 3) in tets with corners (..., 4, 3)."""
+    Dm = np.stack([corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :],
+                   corners[..., 3, :] - corners[..., 0, :]], axis=-1)
+    w = np.linalg.solve(Dm, (points - corners[..., 0, :])[..., None])[..., 0]
+    return np.concatenate([1.0 - w.sum(axis=-1, keepdims=True), w], axis=-1)
+
+
+def embed_surface(tree, surface_vertices, surface_faces, candidates=16):
+    """Locate each surface vertex in one tet per level (coarse to fine)."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(surface_vertices, dtype=np.float64)
+    level0 = tree.level_tets(0)
+    centroids = tree.vertex_rest[level0].mean(axis=1)
+    k = min(candidates, len(level0))
+    _, near = cKDTree(centroids).query(points, k=k)
+    near = near.reshape(len(points), k)
+    bary = barycentric(points[:, None, :], tree.vertex_rest[level0[near]])
+    best = np.argmax(bary.min(axis=2), axis=1)  # the candidate the point is most inside
+    tet = near[np.arange(len(points)), best].astype(np.int64)
+    tets_per_level, bary_per_level = [], []
+    for level in range(tree.level_count):
+        if level > 0:  # descend into the child that contains the point best
+            children = tree.tet_first_child[tet][:, None] + np.arange(8)
+            b = barycentric(points[:, None, :], tree.vertex_rest[tree.tet_vertices[children]])
+            tet = children[np.arange(len(points)), np.argmax(b.min(axis=2), axis=1)]
+        tets_per_level.append(tet.astype(np.int32))
+        bary_per_level.append(barycentric(points, tree.vertex_rest[tree.tet_vertices[tet]]))
+    return EmbeddedSurface(points, np.asarray(surface_faces, dtype=np.int32),
+                           np.stack(tets_per_level), np.stack(bary_per_level))
