@@ -1,0 +1,281 @@
+"""The scene format: plain frozen dataclasses in SI units, validated on construction.
+
+A scene file builds one ``Scene`` and names it ``SCENE``; variants are made with
+``dataclasses.replace``. Every field documents its unit and default.
+Coordinates: y is up, gravity points along -y by default.
+"""
+import difflib
+import re
+from dataclasses import dataclass, field, fields
+from typing import Callable
+
+import numpy as np
+
+from sim.materials import Material
+
+
+class SceneError(ValueError):
+    """A scene value that cannot be simulated; the message names the field."""
+
+
+def _require(condition, field_name, message):
+    if not condition:
+        raise SceneError(f"{field_name}: {message}")
+
+
+# ---------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class Box:
+    """A box of nx x ny x nz cubes, each split into tetrahedra.
+
+    cells: cube counts along x, y, z; size: edge lengths (m), default 1 x 0.25 x 0.25;
+    origin: position of the (min x, min y, min z) corner (m);
+    cube_split: "kuhn" (6 tets per cube, 1 similarity class) or "five" (the paper's).
+    """
+    cells: tuple = (8, 2, 2)
+    size: tuple = (1.0, 0.25, 0.25)
+    origin: tuple = (0.0, 0.0, 0.0)
+    cube_split: str = "kuhn"
+
+    def __post_init__(self):
+        _require(len(self.cells) == 3 and all(int(c) == c and c >= 1 for c in self.cells),
+                 "Box.cells", f"three positive integers expected, got {self.cells}")
+        _require(len(self.size) == 3 and all(s > 0 for s in self.size),
+                 "Box.size", f"three positive lengths (m) expected, got {self.size}")
+        _require(self.cube_split in ("kuhn", "five"), "Box.cube_split",
+                 f"'kuhn' or 'five' expected, got {self.cube_split!r}")
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A voxelized sphere (an icosphere surface filled with Kuhn-split voxels).
+
+    radius: m; center: m; pitch: voxel edge, m; subdivisions: icosphere detail of the rendered surface.
+    """
+    radius: float = 0.2
+    center: tuple = (0.0, 0.5, 0.0)
+    pitch: float = 0.08
+    subdivisions: int = 3
+
+    def __post_init__(self):
+        _require(self.radius > 0, "Sphere.radius", f"must be positive (m), got {self.radius}")
+        _require(0 < self.pitch <= self.radius, "Sphere.pitch",
+                 f"must lie in (0, radius] (m), got {self.pitch}")
+
+
+@dataclass(frozen=True)
+class MeshFile:
+    """A watertight surface mesh file (OBJ/STL/PLY/GLB, read by trimesh), voxelized.
+
+    path: relative to the scene file or absolute; pitch: voxel edge, m;
+    scale: factor applied to the file's coordinates; offset: translation after scaling, m.
+    """
+    path: str = ""
+    pitch: float = 0.05
+    scale: float = 1.0
+    offset: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        _require(bool(self.path), "MeshFile.path", "a mesh file path is required")
+        _require(self.pitch > 0, "MeshFile.pitch", f"must be positive (m), got {self.pitch}")
+        _require(self.scale > 0, "MeshFile.scale", f"must be positive, got {self.scale}")
+
+
+@dataclass(frozen=True)
+class TetMesh:
+    """Any tetrahedral mesh given as arrays: vertices (N, 3) in m, tets (T, 4) vertex indices."""
+    vertices: np.ndarray = None
+    tets: np.ndarray = None
+
+
+# ---------------------------------------------------------------- materials
+@dataclass(frozen=True)
+class Regions:
+    """An inhomogeneous body: ``region(centroids (T, 3) m) -> (T,) int`` indexes ``materials``.
+
+    It is evaluated at the centroids of the finest tetrahedra.
+    """
+    materials: tuple = ()
+    region: Callable = None
+
+    def __post_init__(self):
+        _require(len(self.materials) >= 1 and all(isinstance(m, Material) for m in self.materials),
+                 "Regions.materials", "a non-empty tuple of Material expected")
+        _require(callable(self.region), "Regions.region", "a function of positions expected")
+
+
+def regions(materials, region):
+    """Shorthand: ``regions([soft, stiff], lambda x: x[:, 0] > 0.5)``."""
+    return Regions(tuple(materials), region)
+
+
+# ---------------------------------------------------------------- the run
+@dataclass(frozen=True)
+class Simulation:
+    """Time stepping, loads and boundary conditions.
+
+    frames: frames to simulate (and render); frame_time: simulated seconds per frame;
+    dt: time step, s; None picks dt_safety x the stable limit of the finest active level
+        (re-chosen when the finest active level changes); a number pins it;
+    dt_safety: fraction of the CFL limit used when dt is None;
+    gravity: m/s^2; velocity_damping: mass-proportional damping, 1/s;
+    fixed: ``fixed(rest positions (N, 3)) -> (N,) bool``, vertices held in place (None: free body);
+    ground_height: y of a ground plane (m) or None; ground_friction: 0 (slip) .. 1 (stick);
+    initial_velocity: m/s, applied to every vertex.
+    """
+    frames: int = 120
+    frame_time: float = 1.0 / 30.0
+    dt: float | None = None
+    dt_safety: float = 0.4
+    gravity: tuple = (0.0, -9.81, 0.0)
+    velocity_damping: float = 0.0
+    fixed: Callable | None = None
+    ground_height: float | None = None
+    ground_friction: float = 0.5
+    initial_velocity: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        _require(int(self.frames) == self.frames and self.frames >= 1, "Simulation.frames",
+                 f"a positive integer expected, got {self.frames}")
+        _require(self.frame_time > 0, "Simulation.frame_time", f"must be positive (s), got {self.frame_time}")
+        _require(self.dt is None or self.dt > 0, "Simulation.dt", f"must be positive (s) or None, got {self.dt}")
+        _require(0 < self.dt_safety <= 1, "Simulation.dt_safety", f"must lie in (0, 1], got {self.dt_safety}")
+        _require(len(self.gravity) == 3, "Simulation.gravity", "three components (m/s^2) expected")
+        _require(self.velocity_damping >= 0, "Simulation.velocity_damping", "must be non-negative (1/s)")
+        _require(self.fixed is None or callable(self.fixed), "Simulation.fixed",
+                 "a function of rest positions or None expected")
+        _require(0 <= self.ground_friction <= 1, "Simulation.ground_friction", "must lie in [0, 1]")
+
+
+@dataclass(frozen=True)
+class Levels:
+    """The hierarchy and the level switching (paper sections 4 and 5).
+
+    count: number of levels in the hierarchy (level 0 is the scene's mesh);
+    mode: "adaptive" (switch locally) or "uniform" (every tet of ``uniform_level`` active);
+    uniform_level: level used in uniform mode, None = finest;
+    start_level: level active at the start in adaptive mode;
+    max_level: finest level adaptive mode may use, None = finest;
+    linear_tol: relative deviation of the homogenized stress from linear that bounds a level's strain range (paper 4.1);
+    coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range;
+    hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
+    recovery_tol: refine when a tet's strain differs from the recovered nodal strain by more than
+        this fraction of its range (DESIGN.md 6.3); None turns the indicator off;
+    precompute_samples: alphas sampled per basis and sign for the strain ranges.
+    """
+    count: int = 3
+    mode: str = "adaptive"
+    uniform_level: int | None = None
+    start_level: int = 0
+    max_level: int | None = None
+    linear_tol: float = 0.05
+    coarsen_tol: float = 0.25
+    hysteresis: float = 0.7
+    recovery_tol: float | None = 0.5
+    precompute_samples: int = 24
+
+    def __post_init__(self):
+        _require(int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
+                 f"an integer in 1..8 expected, got {self.count}")
+        _require(self.mode in ("adaptive", "uniform"), "Levels.mode",
+                 f"'adaptive' or 'uniform' expected, got {self.mode!r}")
+        for name in ("uniform_level", "max_level"):
+            value = getattr(self, name)
+            _require(value is None or 0 <= value < self.count, f"Levels.{name}",
+                     f"must lie in 0..{self.count - 1} or be None, got {value}")
+        _require(0 <= self.start_level < self.count, "Levels.start_level",
+                 f"must lie in 0..{self.count - 1}, got {self.start_level}")
+        _require(0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")
+        _require(self.coarsen_tol > 0, "Levels.coarsen_tol", f"must be positive, got {self.coarsen_tol}")
+        _require(0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
+        _require(self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",
+                 f"must be positive or None, got {self.recovery_tol}")
+
+    @property
+    def finest(self):
+        return self.count - 1
+
+
+@dataclass(frozen=True)
+class Render:
+    """How frames look. resolution: (width, height) px; camera_position, camera_lookat: m;
+    fov: vertical field of view, degrees; color_by: "level", "strain" or "material";
+    wall_x: x of a wall drawn behind fixed vertices (None: no wall)."""
+    resolution: tuple = (960, 540)
+    camera_position: tuple = (0.5, 0.6, 2.2)
+    camera_lookat: tuple = (0.5, 0.0, 0.0)
+    fov: float = 45.0
+    color_by: str = "level"
+    wall_x: float | None = None
+
+    def __post_init__(self):
+        _require(len(self.resolution) == 2 and all(int(r) == r and 16 <= r <= 8192 for r in self.resolution),
+                 "Render.resolution", f"(width, height) in 16..8192 px expected, got {self.resolution}")
+        _require(self.color_by in ("level", "strain", "material"), "Render.color_by",
+                 f"'level', 'strain' or 'material' expected, got {self.color_by!r}")
+        _require(1 <= self.fov <= 170, "Render.fov", f"must lie in [1, 170] degrees, got {self.fov}")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One simulation: what body, what material, how it is held and stepped, how it looks.
+
+    name: output folder name; description: one line for ``main.py --list``;
+    geometry: Box, Sphere, MeshFile or TetMesh; material: a Material or Regions;
+    probes: {name: predicate(rest positions (N, 3)) -> (N,) bool}; the mean displacement
+        of the level-0 vertices selected is recorded every frame (m).
+    """
+    name: str
+    description: str = ""
+    geometry: object = field(default_factory=Box)
+    material: object = None
+    simulation: Simulation = field(default_factory=Simulation)
+    levels: Levels = field(default_factory=Levels)
+    render: Render = field(default_factory=Render)
+    probes: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        _require(bool(re.fullmatch(r"[A-Za-z0-9_\-]+", str(self.name))), "Scene.name",
+                 f"letters, digits, '_' or '-' expected, got {self.name!r}")
+        _require(isinstance(self.geometry, (Box, Sphere, MeshFile, TetMesh)), "Scene.geometry",
+                 f"Box, Sphere, MeshFile or TetMesh expected, got {type(self.geometry).__name__}")
+        _require(isinstance(self.material, (Material, Regions)), "Scene.material",
+                 f"a Material (isotropic(...), orthotropic(...), ...) or regions(...) expected, "
+                 f"got {type(self.material).__name__}")
+        for probe, predicate in self.probes.items():
+            _require(callable(predicate), f"Scene.probes[{probe!r}]", "a function of rest positions expected")
+
+    @property
+    def materials(self):
+        """The tuple of distinct materials (one for a homogeneous body)."""
+        return self.material.materials if isinstance(self.material, Regions) else (self.material,)
+
+
+SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene)
+
+
+def explain_type_error(error):
+    """Turn a dataclass 'unexpected keyword' TypeError into 'Class has no field x (did you mean y?)'."""
+    match = re.search(r"(\w+)\.__init__\(\) got an unexpected keyword argument '(\w+)'", str(error))
+    if not match:
+        return None
+    class_name, wrong = match.groups()
+    for cls in SCENE_CLASSES:
+        if cls.__name__ == class_name:
+            names = [f.name for f in fields(cls)]
+            close = difflib.get_close_matches(wrong, names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (fields: {', '.join(names)})"
+            return f"{class_name} has no field {wrong!r}{hint}"
+    return None
+
+
+def fixed_mask(scene, rest_positions):
+    """(N,) bool fixed-vertex mask from the scene's predicate (all False when None)."""
+    predicate = scene.simulation.fixed
+    if predicate is None:
+        return np.zeros(len(rest_positions), dtype=bool)
+    mask = np.asarray(predicate(rest_positions), dtype=bool).reshape(-1)
+    _require(mask.shape == (len(rest_positions),), "Simulation.fixed",
+             f"must return one bool per vertex, got shape {mask.shape}")
+    _require(mask.any(), "Simulation.fixed", "selects no vertex (check the predicate against the geometry)")
+    return mask
