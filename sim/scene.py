@@ -161,7 +161,8 @@ class Levels:
     hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
     recovery_tol: refine when a tet's strain differs from the recovered nodal strain by more than
         this fraction of its range (DESIGN.md 6.3); None turns the indicator off;
-    precompute_samples: alphas sampled per basis and sign for the strain ranges.
+    precompute_samples: alphas sampled per basis and sign for the strain ranges;
+    switch_interval: steps between level-switching passes (strains change little in one step).
     """
     count: int = 3
     mode: str = "adaptive"
@@ -173,6 +174,7 @@ class Levels:
     hysteresis: float = 0.7
     recovery_tol: float | None = 0.5
     precompute_samples: int = 24
+    switch_interval: int = 4
 
     def __post_init__(self):
         _require(int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
@@ -188,6 +190,8 @@ class Levels:
         _require(0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")
         _require(self.coarsen_tol > 0, "Levels.coarsen_tol", f"must be positive, got {self.coarsen_tol}")
         _require(0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
+        _require(int(self.switch_interval) == self.switch_interval and self.switch_interval >= 1,
+                 "Levels.switch_interval", f"a positive integer expected, got {self.switch_interval}")
         _require(self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",
                  f"must be positive or None, got {self.recovery_tol}")
 

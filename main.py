@@ -1,0 +1,265 @@
+"""Entry point: ``python main.py [SCENE] [options]``.
+
+With no scene it runs scenes/cantilever.py. Headless runs write frames, a video
+and stats.csv under out/<scene name>/; with a display and without --headless a
+GGUI window opens. Exit status: 0 done, 2 bad input, 3 the simulation blew up.
+"""
+import argparse
+import ast
+import csv
+import dataclasses
+import glob
+import os
+import runpy
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+SCENES_DIR = os.path.join(ROOT, "scenes")
+DEFAULT_SCENE = os.path.join(SCENES_DIR, "cantilever.py")
+EXIT_BAD_INPUT = 2
+EXIT_BLOW_UP = 3
+
+
+class UserError(Exception):
+    """A mistake in a scene or on the command line: printed as one line, exit status 2."""
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description="Adaptive FEM elastic bodies on a tetrahedral hierarchy.")
+    p.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene file (default: the cantilever)")
+    p.add_argument("--list", action="store_true", help="list the scenes in scenes/ and exit")
+    p.add_argument("--info", action="store_true", help="print the hierarchy and precompute report and exit")
+    p.add_argument("--headless", action="store_true", help="write frames instead of opening a window")
+    p.add_argument("--frames", type=int, help="frames to simulate (default: the scene's)")
+    p.add_argument("--out", help="output folder (default: out/<scene name>)")
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="assemble a video")
+    p.add_argument("--color", choices=["level", "strain", "material"], help="surface colouring")
+    p.add_argument("--res", help="resolution WxH, e.g. 960x540")
+    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "metal"], default="cpu", help="Taichi backend")
+    p.add_argument("--renderer", choices=["auto", "ggui", "software", "null"], default="auto")
+    p.add_argument("--mode", choices=["adaptive", "uniform"], help="level switching or one uniform level")
+    p.add_argument("--level", type=int, help="the level used in uniform mode (default: finest)")
+    p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
+    p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
+    p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
+    p.add_argument("--plot-precompute", type=int, metavar="TET", help="plot a tet's stress-strain curves and exit")
+    p.add_argument("--export-mesh", action="store_true", help="write the deformed surface per frame (PLY)")
+    return p.parse_args(argv)
+
+
+# ------------------------------------------------------------------ scenes
+def load_scene(path):
+    """Run a scene file and return its SCENE, turning user mistakes into one-line UserErrors."""
+    from hierarchy.mesh import MeshError
+    from sim.materials import MaterialError
+    from sim.scene import Scene, SceneError, explain_type_error
+
+    if not os.path.isfile(path):
+        raise UserError(f"{path}: no such scene file (try: python main.py --list)")
+    if SCENES_DIR not in sys.path:
+        sys.path.insert(0, SCENES_DIR)
+    try:
+        namespace = runpy.run_path(path, run_name="scene")
+    except (SceneError, MaterialError, MeshError) as error:
+        raise UserError(f"{path}: {error}") from None
+    except TypeError as error:
+        message = explain_type_error(error)
+        if message is None:
+            raise
+        raise UserError(f"{path}: {message}") from None
+    scene = namespace.get("SCENE")
+    if not isinstance(scene, Scene):
+        raise UserError(f"{path}: defines no SCENE = Scene(...)")
+    return scene
+
+
+def list_scenes():
+    for path in sorted(glob.glob(os.path.join(SCENES_DIR, "[!_]*.py"))):
+        with open(path) as handle:
+            doc = ast.get_docstring(ast.parse(handle.read())) or ""
+        print(f"{os.path.relpath(path, ROOT):32s} {doc.splitlines()[0] if doc else ''}")
+
+
+def apply_overrides(scene, args):
+    from sim.scene import SceneError
+
+    levels, simulation, render = scene.levels, scene.simulation, scene.render
+    changes = {k: v for k, v in dict(mode=args.mode, uniform_level=args.level, start_level=args.start_level,
+                                      max_level=args.max_level).items() if v is not None}
+    try:
+        levels = dataclasses.replace(levels, **changes)
+        if args.frames is not None:
+            simulation = dataclasses.replace(simulation, frames=args.frames)
+        if args.color:
+            render = dataclasses.replace(render, color_by=args.color)
+        if args.res:
+            try:
+                width, height = (int(v) for v in args.res.lower().split("x"))
+            except ValueError:
+                raise SceneError(f"--res: expected WxH such as 960x540, got {args.res!r}") from None
+            render = dataclasses.replace(render, resolution=(width, height))
+    except SceneError as error:
+        raise UserError(f"command line: {error}") from None
+    return dataclasses.replace(scene, levels=levels, simulation=simulation, render=render)
+
+
+def init_taichi(arch, precision):
+    import taichi as ti
+
+    fp = ti.f64 if precision == "f64" else ti.f32
+    backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
+    try:
+        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN)
+        if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
+            print(f"note: backend {arch} is not available here; running on cpu", file=sys.stderr)
+    except Exception as error:  # a missing driver shows up in many forms
+        print(f"note: backend {arch} failed ({error}); running on cpu", file=sys.stderr)
+        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN)
+
+
+# ------------------------------------------------------------------ info
+def print_info(scene, scene_dir):
+    from sim.runner import prepare_body
+
+    start = time.perf_counter()
+    tree, _, pre = prepare_body(scene, scene_dir)
+    print(f"scene {scene.name}: {scene.description}")
+    print(f"{'level':>5} {'tets':>9} {'vertices':>9} {'classes':>7} {'min dihedral':>12} "
+          f"{'max dihedral':>12} {'min quality':>11} {'min volume':>11}")
+    for row in tree.quality_report():
+        print(f"{row['level']:>5} {row['tets']:>9} {row['vertices']:>9} {row['classes']:>7} "
+              f"{row['min_dihedral']:>11.2f}° {row['max_dihedral']:>11.2f}° {row['min_quality']:>11.4f} "
+              f"{row['min_volume']:>11.3e}")
+    state = "cache hit" if pre.cache_hit else "computed"
+    print(f"precompute: {pre.seconds:.2f} s ({state}, {pre.distinct_problems} distinct sub-problems); "
+          f"set-up total {time.perf_counter() - start:.2f} s")
+
+
+# ------------------------------------------------------------------ running
+def progress(frame, frames, stats, width=30):
+    done = int(width * frame / frames)
+    active = sum(stats.active_per_level)
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {frame}/{frames} "
+                     f"t={stats.time:.3f}s active={active} step={1e3 * stats.step_seconds:.3f}ms")
+    sys.stderr.flush()
+
+
+def run_headless(run, scene, args, out_dir):
+    from sim.output import StatsWriter, export_surface_ply, surface_frame
+    from sim.render import FrameWriter, make_viewer
+
+    viewer = make_viewer(args.renderer, scene.render, ground_height=scene.simulation.ground_height, headless=True)
+    frames = FrameWriter(out_dir, video=args.video and viewer.name != "null", fps=round(1 / scene.simulation.frame_time))
+    stats_writer = StatsWriter(os.path.join(out_dir, "stats.csv"))
+    wall_start = time.perf_counter()
+    step_seconds, steps = 0.0, 0
+    video = None
+    try:
+        image = viewer.render(surface_frame(run, scene.render.color_by))
+        if image is not None:
+            frames.write(image)
+        for _ in range(scene.simulation.frames):
+            stats = run.advance_frame()
+            run.check_health(stats)
+            step_seconds += stats.step_seconds * stats.steps
+            steps += stats.steps
+            stats_writer.write(stats.row())
+            image = viewer.render(surface_frame(run, scene.render.color_by))
+            if image is not None:
+                frames.write(image)
+            if args.export_mesh:
+                export_surface_ply(run, os.path.join(out_dir, "mesh", f"surface_{stats.frame:05d}.ply"))
+            progress(stats.frame, scene.simulation.frames, stats)
+    finally:
+        sys.stderr.write("\n")
+        stats_writer.close()
+        video = frames.finish()
+        viewer.close()
+    wall = time.perf_counter() - wall_start
+    print(f"{scene.name}: {run.frame} frames, {run.time:.3f} s simulated in {wall:.1f} s wall, "
+          f"mean step {1e3 * step_seconds / max(steps, 1):.3f} ms over {steps} steps, "
+          f"renderer {viewer.name}, output {out_dir}" + (f" ({os.path.basename(video)})" if video else ""))
+
+
+def run_interactive(run, scene):
+    from sim.output import surface_frame
+    from sim.render import run_window
+
+    class App:
+        paused = False
+
+        def step_frame(self):
+            run.check_health(run.advance_frame())
+
+        def reset(self):
+            run.reset()
+
+        def surface_frame(self, color_by):
+            return surface_frame(run, color_by)
+
+    run_window(App(), scene.render, scene.simulation.ground_height)
+
+
+def has_display():
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def main(argv=None):
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if ROOT not in sys.path:
+        sys.path.insert(0, ROOT)
+    from hierarchy.mesh import MeshError
+    from sim.materials import MaterialError
+    from sim.runner import BlowUp
+    from sim.scene import SceneError
+
+    try:
+        if args.list:
+            list_scenes()
+            return 0
+        scene = apply_overrides(load_scene(args.scene), args)
+        scene_dir = os.path.dirname(os.path.abspath(args.scene))
+        if args.info:
+            print_info(scene, scene_dir)
+            return 0
+        init_taichi(args.arch, args.precision)
+        from sim.runner import Run
+        if args.plot_precompute is not None:
+            return plot_precompute(scene, scene_dir, args.plot_precompute)
+        run = Run(scene, scene_dir)
+        if args.headless or not has_display():
+            run_headless(run, scene, args, args.out or os.path.join("out", scene.name))
+        else:
+            run_interactive(run, scene)
+        return 0
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (SceneError, MaterialError, MeshError) as error:
+        print(f"error: {args.scene}: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BlowUp as error:
+        print(f"error: {args.scene}: {error}", file=sys.stderr)
+        return EXIT_BLOW_UP
+    except KeyboardInterrupt:
+        print("interrupted: frames written so far are complete", file=sys.stderr)
+        return 130
+
+
+def plot_precompute(scene, scene_dir, tet):
+    from precompute import plot_curves
+    from sim.runner import prepare_body
+
+    tree, _, pre = prepare_body(scene, scene_dir)
+    if not 0 <= tet < tree.tet_count - tree.level_tet_count[tree.finest_level]:
+        raise UserError(f"--plot-precompute: tet {tet} is not a coarse tet (0..{tree.level_tet_start[tree.finest_level] - 1})")
+    path = os.path.join("out", scene.name, f"precompute_tet{tet}.png")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    plot_curves(pre, tet, path)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""From a scene to the numpy description of the body: the tree, per-tet constants, masses.
+
+Everything here runs once at start-up, vectorised; the run time only sees the arrays.
+"""
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from hierarchy.mesh import MeshError, box_mesh, load_surface, voxelized_mesh
+from hierarchy.tree import build_hierarchy, estimate_tet_count
+from sim.scene import Box, MeshFile, Regions, SceneError, Sphere, TetMesh
+
+# Rough bytes per tetrahedron and per vertex of all Taichi fields, for the memory estimate.
+BYTES_PER_TET = 220
+BYTES_PER_VERTEX = 120
+MEMORY_LIMIT_BYTES = 8 * 2 ** 30
+
+
+def level0_mesh(geometry, scene_dir="."):
+    """(vertices, tets, surface or None) of the scene's level-0 mesh."""
+    if isinstance(geometry, Box):
+        vertices, tets = box_mesh(geometry.cells, geometry.size, geometry.cube_split, geometry.origin)
+        return vertices, tets, None
+    if isinstance(geometry, Sphere):
+        import trimesh
+        surface = trimesh.creation.icosphere(geometry.subdivisions, radius=geometry.radius)
+        surface.apply_translation(geometry.center)
+        return voxelized_mesh(surface, geometry.pitch, name="Sphere")
+    if isinstance(geometry, MeshFile):
+        path = geometry.path if os.path.isabs(geometry.path) else os.path.join(scene_dir, geometry.path)
+        surface = load_surface(path)
+        surface.apply_scale(geometry.scale)
+        surface.apply_translation(geometry.offset)
+        return voxelized_mesh(surface, geometry.pitch, name=f"MeshFile.path {path!r}")
+    if isinstance(geometry, TetMesh):
+        return geometry.vertices, geometry.tets, None
+    raise SceneError(f"Scene.geometry: unsupported type {type(geometry).__name__}")
+
+
+def estimate_memory(level0_tet_count, levels):
+    """Bytes the fields of a hierarchy will take (vertices are about tets / 5 per level)."""
+    tets = estimate_tet_count(level0_tet_count, levels)
+    return tets * BYTES_PER_TET + tets // 4 * BYTES_PER_VERTEX
+
+
+def build_tree(scene, scene_dir="."):
+    """The hierarchy of the scene's body, refusing sizes that would not fit in memory."""
+    vertices, tets, surface = level0_mesh(scene.geometry, scene_dir)
+    need = estimate_memory(len(tets), scene.levels.count)
+    if need > MEMORY_LIMIT_BYTES:
+        raise SceneError(
+            f"Levels.count: {scene.levels.count} levels of {len(tets)} level-0 tets make "
+            f"{estimate_tet_count(len(tets), scene.levels.count):,} tets, about {need / 2 ** 30:.1f} GiB "
+            f"(limit {MEMORY_LIMIT_BYTES / 2 ** 30:.0f} GiB); use fewer levels or a coarser level 0")
+    try:
+        return build_hierarchy(vertices, tets, scene.levels.count, surface, name=type(scene.geometry).__name__)
+    except MeshError as error:
+        raise SceneError(f"Scene.geometry: {error}") from None
+
+
+def group_sum(values, group):
+    """Sum consecutive blocks of ``group`` rows: (n * group, ...) -> (n, ...)."""
+    return values.reshape(-1, group, *values.shape[1:]).sum(axis=1)
+
+
+@dataclass
+class BodyMaterials:
+    """Per finest tet: C (Tf, 6, 6) Pa, D (Tf, 6, 6) Pa s, material index (Tf,);
+    per tet of every level: density (T,) kg/m^3 (mass-weighted over its finest descendants)."""
+    fine_C: np.ndarray
+    fine_D: np.ndarray
+    fine_material: np.ndarray
+    tet_density: np.ndarray
+    max_wave_speed: float
+
+
+def body_materials(scene, tree):
+    finest = tree.finest_level
+    start, count = tree.level_tet_start[finest], tree.level_tet_count[finest]
+    materials = scene.materials
+    if isinstance(scene.material, Regions):
+        centroids = tree.vertex_rest[tree.level_tets(finest)].mean(axis=1)
+        index = np.asarray(scene.material.region(centroids)).astype(np.int64).reshape(-1)
+        if index.shape != (count,):
+            raise SceneError(f"Regions.region: must return one index per position, got shape {index.shape}")
+        if index.min() < 0 or index.max() >= len(materials):
+            raise SceneError(f"Regions.region: indices must lie in 0..{len(materials) - 1}, "
+                             f"got {index.min()}..{index.max()}")
+    else:
+        index = np.zeros(count, dtype=np.int64)
+    C_table = np.stack([m.C for m in materials])
+    D_table = np.stack([m.D for m in materials])
+    rho_table = np.array([m.density for m in materials])
+    fine_volume = tree.tet_rest_volume[start:start + count]
+    fine_mass = rho_table[index] * fine_volume
+    density = np.empty(tree.tet_count)
+    for level in range(tree.level_count):
+        group = 8 ** (finest - level)
+        s, c = tree.level_tet_start[level], tree.level_tet_count[level]
+        density[s:s + c] = group_sum(fine_mass, group) / tree.tet_rest_volume[s:s + c]
+    wave = max(m.max_wave_speed() for m in materials)
+    return BodyMaterials(C_table[index], D_table[index], index.astype(np.int32), density, wave)
+
+
+def characteristic_lengths(tree):
+    """(T,) smallest altitude of each tet (3 V / largest face area), m: the CFL length."""
+    x = tree.vertex_rest[tree.tet_vertices]
+    faces = [(1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2)]
+    areas = np.stack([0.5 * np.linalg.norm(np.cross(x[:, b] - x[:, a], x[:, c] - x[:, a]), axis=1)
+                      for a, b, c in faces], axis=1)
+    return 3.0 * tree.tet_rest_volume / areas.max(axis=1)

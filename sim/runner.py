@@ -1,0 +1,227 @@
+"""A scene brought to life: tree, constants, simulator, time stepping by frames, probes, stats.
+
+``Run`` is what main.py, the viewers, the tests and the benchmark drive. It needs
+an initialised Taichi (``ti.init``) and knows nothing of windows or files.
+"""
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from precompute import precompute_levels
+from sim.body import body_materials, build_tree, characteristic_lengths, group_sum
+from sim.scene import SceneError, fixed_mask
+from sim.simulator import Constants, Simulator, SwitchingOptions
+from sim.surface import SurfaceBuilder, embedded_positions
+
+
+@dataclass
+class FrameStats:
+    """What one frame did. step_seconds: wall time per step (median not needed: one frame)."""
+    frame: int
+    time: float
+    steps: int
+    dt: float
+    step_seconds: float
+    refinements: int
+    coarsenings: int
+    active_per_level: list
+    hanging: int
+    probes: dict = field(default_factory=dict)
+
+    def row(self):
+        """Flat dict for stats.csv."""
+        out = dict(frame=self.frame, time=f"{self.time:.6f}", steps=self.steps, dt=f"{self.dt:.3e}",
+                   step_ms=f"{1e3 * self.step_seconds:.4f}", refinements=self.refinements,
+                   coarsenings=self.coarsenings, hanging=self.hanging)
+        for level, n in enumerate(self.active_per_level):
+            out[f"active_L{level}"] = n
+        for name, d in self.probes.items():
+            for axis, value in zip("xyz", d):
+                out[f"{name}_d{axis}"] = f"{value:.6e}"
+        return out
+
+
+def stable_dt_per_level(tree, C, D, density):
+    """(L,) CFL estimate per level, s: min over its tets of (h / c)(sqrt(1 + z^2) - z),
+    h the smallest altitude, c = sqrt(lambda_max(C) / rho), z = c tau / h the viscous
+    damping ratio of the highest mode with tau = lambda_max(D) / lambda_max(C)."""
+    h = characteristic_lengths(tree)
+    stiffness = np.linalg.eigvalsh(C).max(axis=1)
+    c = np.sqrt(stiffness / density)
+    tau = np.linalg.eigvalsh(0.5 * (D + np.swapaxes(D, 1, 2))).max(axis=1) / stiffness
+    z = c * np.maximum(tau, 0.0) / h
+    dt = h / c * (np.sqrt(1.0 + z * z) - z)
+    return np.array([dt[tree.tet_level == level].min() for level in range(tree.level_count)])
+
+
+DEFAULT_CACHE_DIR = os.path.join(".cache", "precompute")
+
+
+class BlowUp(RuntimeError):
+    """The simulation diverged; the message says when, where and what to change."""
+
+
+def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
+    """Tree, materials and precomputed coarse constants of a scene (no Taichi needed)."""
+    tree = build_tree(scene, scene_dir)
+    materials = body_materials(scene, tree)
+    pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,
+                            samples=scene.levels.precompute_samples, cache_dir=cache_dir, log=log)
+    return tree, materials, pre
+
+
+class Run:
+    """One scene, ready to step. mode and levels come from scene.levels."""
+
+    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
+        self.scene = scene
+        self.log = log
+        levels = scene.levels
+        self.tree, materials, self.precompute = prepare_body(scene, scene_dir, cache_dir, log)
+        tree, pre = self.tree, self.precompute
+        fixed = fixed_mask(scene, tree.vertex_rest)
+        self.constants = Constants.from_per_tet(pre.tet_C, pre.tet_D, pre.strain_lower, pre.strain_upper)
+        self.level_dt_limit = stable_dt_per_level(tree, pre.tet_C, pre.tet_D, materials.tet_density)
+        self.finest_allowed = levels.finest if levels.mode == "uniform" else (
+            levels.max_level if levels.max_level is not None else levels.finest)
+        self.uniform_level = levels.uniform_level if levels.uniform_level is not None else levels.finest
+        if levels.mode == "uniform":
+            self.finest_allowed = self.uniform_level
+        sim_options = scene.simulation
+        if sim_options.dt is not None:
+            limit = self.level_dt_limit[self.finest_allowed]
+            if sim_options.dt > limit:
+                raise SceneError(f"Simulation.dt: {sim_options.dt:.3g} s exceeds the stable limit "
+                                 f"{limit:.3g} s of level {self.finest_allowed}; use dt <= {limit:.3g} or dt=None")
+        self.switching = SwitchingOptions(max_level=self.finest_allowed, hysteresis=levels.hysteresis,
+                                          coarsen_tol=levels.coarsen_tol, recovery_tol=levels.recovery_tol)
+        self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
+                             gravity=sim_options.gravity, damping=sim_options.velocity_damping,
+                             ground_height=sim_options.ground_height,
+                             ground_friction=sim_options.ground_friction,
+                             initial_velocity=sim_options.initial_velocity)
+        self.fixed = fixed
+        self.tet_material = self._tet_material(materials.fine_material)
+        self.surface_builder = SurfaceBuilder(tree)
+        self.probe_vertices = self._probe_vertices()
+        self.reset()
+
+    # ------------------------------------------------------------ set-up helpers
+    def _tet_material(self, fine_material):
+        """(T,) material index per tet of every level: the majority of its finest descendants."""
+        tree = self.tree
+        out = np.empty(tree.tet_count, dtype=np.int32)
+        for level in range(tree.level_count):
+            group = 8 ** (tree.finest_level - level)
+            s, c = tree.level_tet_start[level], tree.level_tet_count[level]
+            out[s:s + c] = np.rint(group_sum(fine_material.astype(np.float64), group) / group)
+        return out
+
+    def _probe_vertices(self):
+        level0 = self.tree.vertex_rest[:self.tree.level_vertex_start[1]]
+        probes = {}
+        for name, predicate in self.scene.probes.items():
+            mask = np.asarray(predicate(level0), dtype=bool).reshape(-1)
+            if mask.shape != (len(level0),) or not mask.any():
+                raise SceneError(f"Scene.probes[{name!r}]: selects no level-0 vertex")
+            probes[name] = np.flatnonzero(mask)
+        return probes
+
+    # ------------------------------------------------------------ stepping
+    @property
+    def adaptive(self):
+        return self.scene.levels.mode == "adaptive"
+
+    def reset(self):
+        start = self.scene.levels.start_level if self.adaptive else self.uniform_level
+        self.sim.reset(min(start, self.finest_allowed))
+        self.time = 0.0
+        self.frame = 0
+        self.step_count = 0
+        self.finest_active = self.sim.stats()["finest_active_level"]
+
+    def current_dt(self):
+        """The scene's dt, or dt_safety x the stable limit of the finest active level (DESIGN 8)."""
+        if self.scene.simulation.dt is not None:
+            return self.scene.simulation.dt
+        return self.scene.simulation.dt_safety * self.level_dt_limit[self.finest_active]
+
+    def step(self, dt):
+        """One time step; returns (refinements, coarsenings)."""
+        refined = coarsened = 0
+        if self.adaptive and self.step_count % self.scene.levels.switch_interval == 0:
+            refined, coarsened = self.sim.switch_levels(self.switching)
+            if refined or coarsened:  # only then does the host learn anything new
+                self.finest_active = self.sim.stats()["finest_active_level"]
+        self.sim.step(dt)
+        self.step_count += 1
+        self.time += dt
+        return refined, coarsened
+
+    def advance_frame(self):
+        """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
+        frame_end = (self.frame + 1) * self.scene.simulation.frame_time
+        steps = refinements = coarsenings = 0
+        ti.sync()
+        start = time.perf_counter()
+        while self.time < frame_end - 1e-12:
+            dt = min(self.current_dt(), frame_end - self.time)
+            r, c = self.step(dt)
+            refinements += r
+            coarsenings += c
+            steps += 1
+        ti.sync()
+        seconds = time.perf_counter() - start
+        self.frame += 1
+        stats = self.sim.stats()
+        return FrameStats(self.frame, self.time, steps, self.current_dt(), seconds / max(steps, 1),
+                          refinements, coarsenings, stats["active_per_level"], stats["hanging"],
+                          self.probe_displacements())
+
+    def check_health(self, stats):
+        """Raise BlowUp when positions are no longer finite or the body flew apart."""
+        x = self.sim.x.to_numpy()
+        bad = ~np.all(np.isfinite(x), axis=1)
+        size = float(np.max(np.ptp(self.tree.vertex_rest, axis=0)))
+        far = np.abs(x - self.tree.vertex_rest).max() > 1e3 * size
+        if bad.any() or far:
+            level = self.finest_active
+            limit = self.level_dt_limit[level]
+            raise BlowUp(
+                f"frame {stats.frame}: {'non-finite positions' if bad.any() else 'vertices flew off'} "
+                f"(finest active level {level}, dt {stats.dt:.3g} s, stable limit {limit:.3g} s); "
+                f"likely dt over the stable limit or an unbounded load: lower Simulation.dt or dt_safety, "
+                f"or add viscosity")
+
+    def probe_displacements(self):
+        """Mean displacement (3,) of each probe's level-0 vertices, m."""
+        if not self.probe_vertices:
+            return {}
+        x = self.sim.x.to_numpy()
+        rest = self.tree.vertex_rest
+        return {name: (x[ids] - rest[ids]).mean(axis=0) for name, ids in self.probe_vertices.items()}
+
+    # ------------------------------------------------------------ what a viewer needs
+    def surface(self):
+        """(positions (V, 3), triangles (K, 3), tet (K,) or per-vertex tet) of the visible surface.
+
+        Voxelized bodies show their embedded original surface; others the closed
+        surface of the active set. Returns (positions, triangles, tet_per_vertex).
+        """
+        x = self.sim.x.to_numpy()
+        active = self.sim.tet_active.to_numpy().astype(bool)
+        if self.tree.surface is not None:
+            positions, tet = embedded_positions(self.tree.surface, self.tree.tet_vertices, active, x)
+            return positions, self.tree.surface.faces, tet
+        needed = (self.sim.vertex_used.to_numpy() | self.sim.vertex_hanging.to_numpy()).astype(bool)
+        tris, source = self.surface_builder.triangles(active, needed)
+        # one vertex per triangle corner so each face carries its own tet's colour
+        return x[tris.reshape(-1)], np.arange(3 * len(tris)).reshape(-1, 3), np.repeat(source, 3)
+
+    def tet_strain_magnitude(self):
+        """(T,) Frobenius norm of each tet's Green strain tensor (last force pass)."""
+        e = self.sim.tet_strain.to_numpy()
+        return np.sqrt(np.sum(e[:, :3] ** 2, axis=1) + 0.5 * np.sum(e[:, 3:] ** 2, axis=1))

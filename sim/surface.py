@@ -1,0 +1,99 @@
+"""The visible surface of the active set, once per frame, in numpy.
+
+Body-surface faces of active tets are split along edges whose midpoint is a
+vertex in use (green/red closure), so a coarse face next to finer neighbours
+shares their vertices: the triangle mesh is closed, without T-junctions.
+"""
+import numpy as np
+
+from hierarchy.tree import TET_FACES
+
+
+class SurfaceBuilder:
+    """Static lookups for one tree: which vertex is the midpoint of which edge."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        n = tree.vertex_count
+        edge = tree.vertex_parent_edge.astype(np.int64)
+        has_parent = edge[:, 0] >= 0
+        lo, hi = np.minimum(edge[:, 0], edge[:, 1]), np.maximum(edge[:, 0], edge[:, 1])
+        keys = lo[has_parent] * n + hi[has_parent]
+        order = np.argsort(keys)
+        self._edge_keys = keys[order]
+        self._edge_midpoint = np.flatnonzero(has_parent)[order]
+        self._n = n
+
+    def midpoints(self, a, b):
+        """Midpoint vertex of each edge (a, b), or -1 where the edge is never refined."""
+        if len(self._edge_keys) == 0:  # a one-level tree refines nothing
+            return np.full(len(a), -1)
+        keys = np.minimum(a, b).astype(np.int64) * self._n + np.maximum(a, b)
+        pos = np.minimum(np.searchsorted(self._edge_keys, keys), len(self._edge_keys) - 1)
+        return np.where(self._edge_keys[pos] == keys, self._edge_midpoint[pos], -1)
+
+    def triangles(self, active, needed):
+        """Closed surface of the active set.
+
+        active: (T,) bool; needed: (N,) bool vertices whose positions are maintained.
+        Returns (triangles (K, 3) int64 outward-facing, source tet (K,) int64).
+        """
+        tree = self.tree
+        tets = np.flatnonzero(active)
+        flags = tree.tet_surface_faces[tets]
+        tet_index, face = np.nonzero(flags)
+        tris = tree.tet_vertices[tets[tet_index]][np.arange(len(tet_index))[:, None], TET_FACES[face]]
+        source = tets[tet_index]
+        done_tris, done_source = [], []
+        while len(tris):
+            # midpoint of edge k is opposite corner k: edges (1,2), (2,0), (0,1)
+            m = np.stack([self.midpoints(tris[:, 1], tris[:, 2]), self.midpoints(tris[:, 2], tris[:, 0]),
+                          self.midpoints(tris[:, 0], tris[:, 1])], axis=1)
+            split = (m >= 0) & needed[np.maximum(m, 0)]
+            count = split.sum(axis=1)
+            keep = count == 0
+            done_tris.append(tris[keep])
+            done_source.append(source[keep])
+            new_tris, new_source = [], []
+            for pattern in range(1, 8):  # bit k set: edge opposite corner k splits
+                bits = np.array([(pattern >> k) & 1 for k in range(3)], dtype=bool)
+                rows = np.flatnonzero(np.all(split == bits, axis=1))
+                if len(rows) == 0:
+                    continue
+                for child in _split_pattern(tris[rows], m[rows], bits):
+                    new_tris.append(child)
+                    new_source.append(source[rows])
+            tris = np.concatenate(new_tris) if new_tris else np.zeros((0, 3), np.int64)
+            source = np.concatenate(new_source) if new_source else np.zeros(0, np.int64)
+        return np.concatenate(done_tris), np.concatenate(done_source)
+
+
+def _split_pattern(tris, m, bits):
+    """Children of triangles (v0, v1, v2) whose edges marked in ``bits`` are split at m."""
+    v0, v1, v2 = tris[:, 0], tris[:, 1], tris[:, 2]
+    m0, m1, m2 = m[:, 0], m[:, 1], m[:, 2]
+    n = int(bits.sum())
+    if n == 3:
+        return [np.stack(t, axis=1) for t in ((v0, m2, m1), (m2, v1, m0), (m1, m0, v2), (m0, m1, m2))]
+    # rotate so the pattern is canonical: one split edge opposite corner 0, or
+    # two split edges opposite corners 1 and 2 (the unsplit edge opposite corner 0)
+    k = int(np.flatnonzero(bits)[0]) if n == 1 else int(np.flatnonzero(~bits)[0])
+    v = [tris[:, (k + j) % 3] for j in range(3)]
+    mm = [m[:, (k + j) % 3] for j in range(3)]
+    if n == 1:  # split edge (v1, v2) at mm0
+        return [np.stack(t, axis=1) for t in ((v[0], v[1], mm[0]), (v[0], mm[0], v[2]))]
+    # edges (v2, v0) at mm1 and (v0, v1) at mm2 split; (v1, v2) whole
+    return [np.stack(t, axis=1) for t in ((v[0], mm[2], mm[1]), (mm[2], v[1], v[2]), (mm[1], mm[2], v[2]))]
+
+
+def embedded_positions(surface, tet_vertices, active, x):
+    """Positions (M, 3) of an embedded surface: each vertex follows the active tet that holds it.
+
+    surface: hierarchy.tree.EmbeddedSurface; tet_vertices (T, 4); active (T,) bool;
+    x (N, 3) vertex positions. Returns the positions and the active tet of each vertex.
+    """
+    rows = np.arange(len(surface.vertices))
+    level_used = np.argmax(active[surface.tet], axis=0)  # exactly one level is active on each path
+    tet = surface.tet[level_used, rows]
+    bary = surface.bary[level_used, rows]
+    return np.einsum("mk,mkd->md", bary, x[tet_vertices[tet]]), tet
