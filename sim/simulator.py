@@ -4,8 +4,8 @@ Static data (the Model part: rest shapes, constants, the tree) and changing
 data (the State part: positions, velocities, active set, hanging vertices) live
 in flat fields over all levels; Python only sequences kernels (DESIGN.md 6.4).
 
-A step:  switch levels (adaptive) -> resolve hanging vertices -> element forces
-over the active tets -> pass hanging forces back -> integrate the free vertices.
+A step:  switch levels (adaptive) -> element forces over the active tets -> pass
+hanging forces back -> integrate the free vertices -> resolve hanging vertices.
 """
 from dataclasses import dataclass
 
@@ -174,6 +174,7 @@ class Simulator:
         for i in self.vertex_used:
             self.vertex_used[i] = 0
             self.vertex_hanging[i] = 0
+            self.vertex_mass[i] = 0.0
         for L in self.level_active_count:
             self.level_active_count[L] = 0
         self.counts[0] = 0
@@ -244,8 +245,6 @@ class Simulator:
 
     @ti.kernel
     def _lump_masses(self):
-        for k in range(self.counts[1]):
-            self.vertex_mass[self.needed_list[k]] = 0.0
         for k in range(self.counts[0]):
             t = self.active_list[k]
             for j in ti.static(range(4)):
@@ -318,10 +317,12 @@ class Simulator:
             self.x[i] = x
 
     def step(self, dt):
-        self.resolve_hanging()
+        """One symplectic Euler step of the active set; hanging vertices are kept on their
+        parent edges at the end, so positions read between steps are crack-free."""
         self.element_forces()
         self.gather_to_parents(self.f)
         self.integrate(dt)
+        self.resolve_hanging()
 
     # ------------------------------------------------------------ level switching (paper 5)
     @ti.kernel
