@@ -45,6 +45,7 @@ def parse_args(argv):
     p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
     p.add_argument("--plot-precompute", type=int, metavar="TET", help="plot a tet's stress-strain curves and exit")
     p.add_argument("--export-mesh", action="store_true", help="write the deformed surface per frame (PLY)")
+    p.add_argument("--mesh", help="surface mesh file to use instead of a MeshFile scene's own")
     return p.parse_args(argv)
 
 
@@ -82,9 +83,13 @@ def list_scenes():
 
 
 def apply_overrides(scene, args):
-    from sim.scene import SceneError
+    from sim.scene import MeshFile, SceneError
 
     levels, simulation, render = scene.levels, scene.simulation, scene.render
+    if args.mesh:
+        if not isinstance(scene.geometry, MeshFile):
+            raise UserError(f"--mesh: scene {scene.name!r} is not built from a mesh file (try scenes/mesh_drop.py)")
+        scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, path=os.path.abspath(args.mesh)))
     changes = {k: v for k, v in dict(mode=args.mode, uniform_level=args.level, start_level=args.start_level,
                                       max_level=args.max_level).items() if v is not None}
     try:
@@ -138,10 +143,14 @@ def print_info(scene, scene_dir):
 
 # ------------------------------------------------------------------ running
 def progress(frame, frames, stats, width=30):
-    done = int(width * frame / frames)
-    active = sum(stats.active_per_level)
-    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {frame}/{frames} "
-                     f"t={stats.time:.3f}s active={active} step={1e3 * stats.step_seconds:.3f}ms")
+    """A progress bar on a terminal; a line every tenth of the run in logs."""
+    line = (f"{frame}/{frames} t={stats.time:.3f}s active={sum(stats.active_per_level)} "
+            f"step={1e3 * stats.step_seconds:.3f}ms")
+    if sys.stderr.isatty():
+        done = int(width * frame / frames)
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {line}")
+    elif frame % max(1, frames // 10) == 0 or frame == frames:
+        sys.stderr.write(line + "\n")
     sys.stderr.flush()
 
 
@@ -153,7 +162,7 @@ def run_headless(run, scene, args, out_dir):
     frames = FrameWriter(out_dir, video=args.video and viewer.name != "null", fps=round(1 / scene.simulation.frame_time))
     stats_writer = StatsWriter(os.path.join(out_dir, "stats.csv"))
     wall_start = time.perf_counter()
-    step_seconds, steps = 0.0, 0
+    frame_step_seconds, steps = [], 0
     video = None
     try:
         image = viewer.render(surface_frame(run, scene.render.color_by))
@@ -162,7 +171,7 @@ def run_headless(run, scene, args, out_dir):
         for _ in range(scene.simulation.frames):
             stats = run.advance_frame()
             run.check_health(stats)
-            step_seconds += stats.step_seconds * stats.steps
+            frame_step_seconds.append(stats.step_seconds)
             steps += stats.steps
             stats_writer.write(stats.row())
             image = viewer.render(surface_frame(run, scene.render.color_by))
@@ -177,8 +186,10 @@ def run_headless(run, scene, args, out_dir):
         video = frames.finish()
         viewer.close()
     wall = time.perf_counter() - wall_start
+    # the first frame's steps include Taichi's JIT compilation, so the median over frames is quoted
+    median_step = sorted(frame_step_seconds)[len(frame_step_seconds) // 2] if frame_step_seconds else 0.0
     print(f"{scene.name}: {run.frame} frames, {run.time:.3f} s simulated in {wall:.1f} s wall, "
-          f"mean step {1e3 * step_seconds / max(steps, 1):.3f} ms over {steps} steps, "
+          f"median step {1e3 * median_step:.3f} ms ({steps} steps), "
           f"renderer {viewer.name}, output {out_dir}" + (f" ({os.path.basename(video)})" if video else ""))
 
 

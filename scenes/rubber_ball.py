@@ -1,0 +1,25 @@
+"""Rubber ball: a voxelized sphere dropped on the ground, squashing and bouncing (the paper's opening example)."""
+import _root  # noqa: F401  (lets "python scenes/rubber_ball.py" find the project)
+
+from sim.materials import isotropic
+from sim.scene import Levels, Render, Scene, Simulation, Sphere
+
+RADIUS = 0.2      # m
+DROP_HEIGHT = 0.5  # m, of the ball's lowest point above the ground
+
+SCENE = Scene(
+    name="rubber_ball",
+    description="voxelized rubber sphere dropped on the ground (paper section 1)",
+    geometry=Sphere(radius=RADIUS, center=(0.0, RADIUS + DROP_HEIGHT, 0.0), pitch=0.08),
+    material=isotropic(E=3.0e5, nu=0.4, density=1100.0, shear_viscosity=4.0, name="rubber"),
+    simulation=Simulation(frames=60, ground_height=0.0, ground_friction=0.3),
+    levels=Levels(count=3),
+    render=Render(camera_position=(0.0, 0.55, 2.0), camera_lookat=(0.0, 0.35, 0.0)),
+    probes={"bottom": lambda X: X[:, 1] <= X[:, 1].min() + 1e-9},
+)
+
+if __name__ == "__main__":
+    import sys
+
+    from main import main
+    sys.exit(main([__file__] + sys.argv[1:]))

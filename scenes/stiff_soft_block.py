@@ -1,0 +1,28 @@
+"""Stiff/soft block: the half near the wall is 20 times stiffer than the free half (paper Fig. 4)."""
+import _root  # noqa: F401  (lets "python scenes/stiff_soft_block.py" find the project)
+
+from sim.materials import isotropic
+from sim.scene import Box, Levels, Render, Scene, Simulation, regions
+
+SOFT = isotropic(E=5.0e5, nu=0.3, density=1000.0, shear_viscosity=5.0, name="soft")
+STIFF = isotropic(E=1.0e7, nu=0.3, density=1000.0, shear_viscosity=100.0, name="stiff")
+LENGTH = 1.0
+
+SCENE = Scene(
+    name="stiff_soft_block",
+    description="block whose half near the wall is 20x stiffer (paper Fig. 4)",
+    geometry=Box(cells=(8, 2, 2), size=(LENGTH, 0.25, 0.25)),
+    # region(centroids) -> index into the materials: 1 (stiff) for x < LENGTH / 2
+    material=regions([SOFT, STIFF], lambda X: (X[:, 0] < LENGTH / 2).astype(int)),
+    simulation=Simulation(frames=60, fixed=lambda X: X[:, 0] <= 1e-9),
+    levels=Levels(count=3),
+    render=Render(camera_position=(0.55, 0.2, 1.9), camera_lookat=(0.5, -0.1, 0.125), wall_x=0.0,
+                  color_by="material"),
+    probes={"tip": lambda X: X[:, 0] >= LENGTH - 1e-9},
+)
+
+if __name__ == "__main__":
+    import sys
+
+    from main import main
+    sys.exit(main([__file__] + sys.argv[1:]))
