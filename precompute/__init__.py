@@ -1,0 +1,5 @@
+"""Precomputation (paper 4, DESIGN.md 5): coarse C and D and level selection conditions, cached on disk."""
+from precompute.homogenize import PrecomputeResult, TetCurves, precompute_levels, relax_subproblem
+from precompute.plot import plot_curves
+
+__all__ = ["PrecomputeResult", "TetCurves", "precompute_levels", "relax_subproblem", "plot_curves"]
