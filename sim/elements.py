@@ -9,6 +9,8 @@ H = -V P Dm^-T on vertices 1..3, vertex 0 gets minus their sum.
 """
 import taichi as ti
 
+# These types are built at import time, before ti.init, so their dtype is f32 even in an
+# f64 run: never build values with them (strain_voigt uses ti.Vector, which follows default_fp).
 vec6 = ti.types.vector(6, float)
 mat6 = ti.types.matrix(6, 6, float)
 
@@ -28,7 +30,7 @@ def deformation_gradient(x0, x1, x2, x3, Dm_inv):
 @ti.func
 def strain_voigt(E):
     """Symmetric 3x3 tensor -> Voigt vector with engineering shears."""
-    return vec6(E[0, 0], E[1, 1], E[2, 2], 2.0 * E[1, 2], 2.0 * E[0, 2], 2.0 * E[0, 1])
+    return ti.Vector([E[0, 0], E[1, 1], E[2, 2], 2.0 * E[1, 2], 2.0 * E[0, 2], 2.0 * E[0, 1]])
 
 
 @ti.func

@@ -97,7 +97,8 @@ class Run:
                 raise SceneError(f"Simulation.dt: {sim_options.dt:.3g} s exceeds the stable limit "
                                  f"{limit:.3g} s of level {self.finest_allowed}; use dt <= {limit:.3g} or dt=None")
         self.switching = SwitchingOptions(max_level=self.finest_allowed, hysteresis=levels.hysteresis,
-                                          coarsen_tol=levels.coarsen_tol, recovery_tol=levels.recovery_tol)
+                                          coarsen_tol=levels.coarsen_tol, recovery_tol=levels.recovery_tol,
+                                          recovery_floor=levels.recovery_floor)
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
                              ground_height=sim_options.ground_height,

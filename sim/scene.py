@@ -159,8 +159,9 @@ class Levels:
     linear_tol: relative deviation of the homogenized stress from linear that bounds a level's strain range (paper 4.1);
     coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range;
     hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
-    recovery_tol: refine when a tet's strain differs from the recovered nodal strain by more than
-        this fraction of its range (DESIGN.md 6.3); None turns the indicator off;
+    recovery_tol: refine where the strain varies across a tet (recovered nodal strains minus its
+        own) by more than this fraction of the body's largest strain (DESIGN.md 6.3); None: off;
+    recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
     switch_interval: steps between level-switching passes (strains change little in one step).
     """
@@ -172,7 +173,8 @@ class Levels:
     linear_tol: float = 0.05
     coarsen_tol: float = 0.25
     hysteresis: float = 0.7
-    recovery_tol: float | None = 0.5
+    recovery_tol: float | None = 0.25
+    recovery_floor: float = 1e-4
     precompute_samples: int = 24
     switch_interval: int = 4
 

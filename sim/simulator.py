@@ -43,6 +43,7 @@ class SwitchingOptions:
     hysteresis: float = 0.7
     coarsen_tol: float = 0.25
     recovery_tol: float | None = None
+    recovery_floor: float = 1e-4
 
 
 # A strain range wider than this counts as unbounded (the finest level has no condition).
@@ -110,6 +111,7 @@ class Simulator:
         self.switch_counts = ti.field(ti.i32, 2)                 # refinements, coarsenings
         self.node_strain = ti.Vector.field(6, float, N)          # recovered nodal strain (DESIGN 6.3)
         self.node_weight = ti.field(float, N)
+        self.strain_scale = ti.field(float, ())                  # largest |strain component| of the active set
         self.energy = ti.field(float, ())
         self.gravity = ti.Vector.field(3, float, ())             # m/s^2
         self.gravity[None] = list(gravity)
@@ -332,8 +334,10 @@ class Simulator:
             i = self.needed_list[k]
             self.node_strain[i] = vec6(0.0)
             self.node_weight[i] = 0.0
+        self.strain_scale[None] = 0.0
         for k in range(self.counts[0]):
             t = self.active_list[k]
+            ti.atomic_max(self.strain_scale[None], ti.abs(self.tet_strain[t]).max())
             V = self.tet_rest_volume[t]
             for j in ti.static(range(4)):
                 i = self.tet_vertices[t][j]
@@ -353,11 +357,25 @@ class Simulator:
                 ok = 0
         return ok
 
+    @ti.func
+    def _recovery_ok(self, t, e, threshold):
+        """Every corner's recovered strain lies within ``threshold`` of the tet's own."""
+        ok = 1
+        for j in ti.static(range(4)):
+            i = self.tet_vertices[t][j]
+            if self.node_weight[i] > 0.0:
+                d = self.node_strain[i] / self.node_weight[i] - e
+                if ti.abs(d).max() > threshold:
+                    ok = 0
+        return ok
+
     @ti.kernel
-    def mark_refinements(self, max_level: ti.i32, recovery_tol: float):
-        """Paper 5: refine an active tet whose level selection condition fails; optionally
-        also when its strain differs from the recovered nodal strains by more than
-        recovery_tol of its range (recovery_tol <= 0: off)."""
+    def mark_refinements(self, max_level: ti.i32, recovery_tol: float, recovery_floor: float):
+        """Paper 5: refine an active tet whose level selection condition fails. With the
+        recovery indicator on (recovery_tol > 0), also refine where the strain varies
+        across the tet (its corners' recovered strains differ from its own) by more than
+        recovery_tol times the body's largest strain (at least recovery_floor): a coarse
+        tet that bends has a small mean strain but a large variation (DESIGN 6.3)."""
         self.switch_counts[0] = 0
         self.switch_counts[1] = 0
         for k in range(self.counts[0]):
@@ -368,14 +386,8 @@ class Simulator:
                 e = self.tet_strain[t]
                 refine = 1 - self._inside(e, row, 1.0)
                 if recovery_tol > 0.0 and not refine:
-                    w = self._range_half_width(row)
-                    for j in ti.static(range(4)):
-                        i = self.tet_vertices[t][j]
-                        if self.node_weight[i] > 0.0:
-                            d = self.node_strain[i] / self.node_weight[i] - e
-                            for m in ti.static(range(6)):
-                                if ti.abs(d[m]) > recovery_tol * w[m]:
-                                    refine = 1
+                    threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
+                    refine = 1 - self._recovery_ok(t, e, threshold)
                 if refine:
                     self.tet_switch[t] = 1
                     ti.atomic_add(self.switch_counts[0], 1)
@@ -387,7 +399,8 @@ class Simulator:
         return strain_voigt(green_strain(F))
 
     @ti.kernel
-    def mark_coarsenings(self, hysteresis: float, coarsen_tol: float, recovery_tol: float):
+    def mark_coarsenings(self, hysteresis: float, coarsen_tol: float, recovery_tol: float,
+                         recovery_floor: float):
         """Paper 5: make the parent active when (i) its own strain satisfies its condition
         (within the hysteresis fraction), (ii) all 8 children are active and none refines,
         (iii) every child's strain agrees with the parent's within coarsen_tol of the range.
@@ -408,12 +421,8 @@ class Simulator:
                     ok = self._inside(e_parent, row, hysteresis)
                     w = self._range_half_width(row)
                     if recovery_tol > 0.0:
-                        for n in ti.static(range(4)):
-                            i = self.tet_vertices[p][n]
-                            d = self.node_strain[i] / self.node_weight[i] - e_parent
-                            for m in ti.static(range(6)):
-                                if ti.abs(d[m]) > hysteresis * recovery_tol * w[m]:
-                                    ok = 0
+                        threshold = hysteresis * recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
+                        ok = ok * self._recovery_ok(p, e_parent, threshold)
                     for j in range(8):
                         d = self.tet_strain[c0 + j] - e_parent
                         for m in ti.static(range(6)):
@@ -461,8 +470,8 @@ class Simulator:
         recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
         if recovery > 0:
             self.recover_nodal_strain()
-        self.mark_refinements(options.max_level, recovery)
-        self.mark_coarsenings(options.hysteresis, options.coarsen_tol, recovery)
+        self.mark_refinements(options.max_level, recovery, options.recovery_floor)
+        self.mark_coarsenings(options.hysteresis, options.coarsen_tol, recovery, options.recovery_floor)
         refined, coarsened = (int(n) for n in self.switch_counts.to_numpy())
         if refined or coarsened:
             self.apply_switches()
