@@ -43,6 +43,8 @@ def parse_args(argv):
     p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
     p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
+    p.add_argument("--deterministic", action="store_true",
+                   help="one CPU thread: bitwise-repeatable runs (parallel force sums vary in the last bits)")
     p.add_argument("--plot-precompute", type=int, metavar="TET", help="plot a tet's stress-strain curves and exit")
     p.add_argument("--export-mesh", action="store_true", help="write the deformed surface per frame (PLY)")
     p.add_argument("--mesh", help="surface mesh file to use instead of a MeshFile scene's own")
@@ -109,18 +111,22 @@ def apply_overrides(scene, args):
     return dataclasses.replace(scene, levels=levels, simulation=simulation, render=render)
 
 
-def init_taichi(arch, precision):
+def init_taichi(arch, precision, deterministic=False):
     import taichi as ti
 
     fp = ti.f64 if precision == "f64" else ti.f32
     backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
+    threads = dict(cpu_max_num_threads=1) if deterministic else {}
+    if deterministic and arch != "cpu":
+        print("note: --deterministic runs on one cpu thread", file=sys.stderr)
+        arch = "cpu"
     try:
-        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
         if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
             print(f"note: backend {arch} is not available here; running on cpu", file=sys.stderr)
     except Exception as error:  # a missing driver shows up in many forms
         print(f"note: backend {arch} failed ({error}); running on cpu", file=sys.stderr)
-        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN)
+        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
 
 
 # ------------------------------------------------------------------ info
@@ -234,7 +240,7 @@ def main(argv=None):
         if args.info:
             print_info(scene, scene_dir)
             return 0
-        init_taichi(args.arch, args.precision)
+        init_taichi(args.arch, args.precision, args.deterministic)
         from sim.runner import Run
         if args.plot_precompute is not None:
             return plot_precompute(scene, scene_dir, args.plot_precompute)

@@ -60,6 +60,10 @@ def stable_dt_per_level(tree, C, D, density):
 DEFAULT_CACHE_DIR = os.path.join(".cache", "precompute")
 
 
+# Frames in a row with many inverted tets before the run is declared lost.
+INVERTED_FRAMES = 10
+
+
 class BlowUp(RuntimeError):
     """The simulation diverged; the message says when, where and what to change."""
 
@@ -105,6 +109,8 @@ class Run:
                              ground_friction=sim_options.ground_friction,
                              initial_velocity=sim_options.initial_velocity)
         self.fixed = fixed
+        self.wave_speed = materials.max_wave_speed
+        self.inverted_frames = 0
         self.tet_material = self._tet_material(materials.fine_material)
         self.surface_builder = SurfaceBuilder(tree)
         self.probe_vertices = self._probe_vertices()
@@ -142,6 +148,7 @@ class Run:
         self.time = 0.0
         self.frame = 0
         self.step_count = 0
+        self.inverted_frames = 0
         self.finest_active = self.sim.stats()["finest_active_level"]
 
     def current_dt(self):
@@ -183,19 +190,41 @@ class Run:
                           self.probe_displacements())
 
     def check_health(self, stats):
-        """Raise BlowUp when positions are no longer finite or the body flew apart."""
+        """Raise BlowUp with a one-line diagnosis when the run has diverged.
+
+        Diverged means: a non-finite position; a vertex faster than the material's
+        largest elastic wave speed (no motion of an elastic body here is supersonic,
+        an explicit instability is); or a tenth of the active tets inverted for
+        INVERTED_FRAMES frames in a row (the inversion treatment could not recover).
+        """
         x = self.sim.x.to_numpy()
-        bad = ~np.all(np.isfinite(x), axis=1)
-        size = float(np.max(np.ptp(self.tree.vertex_rest, axis=0)))
-        far = np.abs(x - self.tree.vertex_rest).max() > 1e3 * size
-        if bad.any() or far:
+        v = self.sim.v.to_numpy()
+        used = self.sim.vertex_used.to_numpy().astype(bool)
+        problem = None
+        if not np.all(np.isfinite(x[used])) or not np.all(np.isfinite(v[used])):
+            problem = "non-finite positions"
+        elif np.sqrt(np.max(np.sum(v[used] ** 2, axis=1), initial=0.0)) > self.wave_speed:
+            problem = f"a vertex moves faster than the elastic wave speed {self.wave_speed:.3g} m/s"
+        else:
+            inverted = self.inverted_fraction(x)
+            self.inverted_frames = self.inverted_frames + 1 if inverted > 0.1 else 0
+            if self.inverted_frames >= INVERTED_FRAMES:
+                problem = f"{100 * inverted:.0f}% of the active tets stayed inverted for {INVERTED_FRAMES} frames"
+        if problem:
             level = self.finest_active
-            limit = self.level_dt_limit[level]
             raise BlowUp(
-                f"frame {stats.frame}: {'non-finite positions' if bad.any() else 'vertices flew off'} "
-                f"(finest active level {level}, dt {stats.dt:.3g} s, stable limit {limit:.3g} s); "
-                f"likely dt over the stable limit or an unbounded load: lower Simulation.dt or dt_safety, "
+                f"frame {stats.frame} (t = {stats.time:.4g} s): {problem} (finest active level {level}, "
+                f"dt {stats.dt:.3g} s, stable limit {self.level_dt_limit[level]:.3g} s); likely cause: dt over the "
+                f"stable limit or an unbounded load; lower Simulation.dt or dt_safety, soften the load, "
                 f"or add viscosity")
+
+    def inverted_fraction(self, x=None):
+        """Fraction of the active tets with det F <= 0."""
+        x = self.sim.x.to_numpy() if x is None else x
+        active = np.flatnonzero(self.sim.tet_active.to_numpy())
+        corners = x[self.tree.tet_vertices[active]]
+        Ds = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 0]], axis=2)
+        return float(np.mean(np.linalg.det(Ds) <= 0)) if len(active) else 0.0
 
     def probe_displacements(self):
         """Mean displacement (3,) of each probe's level-0 vertices, m."""
