@@ -15,6 +15,7 @@ SCENE = Scene(
     simulation=Simulation(
         frames=90,
         fixed=lambda X: X[:, 0] <= 1e-9,          # the wall at x = 0 holds the left face
+        ground_height=-0.6,                       # a floor far below, for the picture
     ),
     levels=Levels(count=3, linear_tol=0.05),
     render=Render(camera_position=(0.55, 0.25, 1.9), camera_lookat=(0.5, -0.1, 0.125), wall_x=0.0),
