@@ -12,7 +12,7 @@ import zipfile
 import numpy as np
 
 # Bump whenever the procedure or the payload layout changes: old files then miss.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry):
@@ -30,7 +30,7 @@ def cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry):
 
 def _update(digest, array):
     digest.update(f"{array.dtype.str}{array.shape}".encode())
-    digest.update(array.tobytes())
+    digest.update(memoryview(array).cast("B"))  # the bytes in place, no copy
 
 
 def _payload_checksum(arrays):

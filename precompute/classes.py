@@ -46,15 +46,16 @@ def material_table(fine_C, fine_D):
     Returns ids (T_finest,) int64 and materials (M, 2, 6, 6).
     """
     count = len(fine_C)
-    flat = np.concatenate([fine_C.reshape(count, 36), fine_D.reshape(count, 36)], axis=1)
+    C, D = fine_C.reshape(count, 36), fine_D.reshape(count, 36)
     # Bodies have few materials and many tets: group by a random projection of the values (one
     # BLAS pass), confirm equality with each group's first row, and merge groups whose first rows
     # are equal (two equal rows may project one rounding apart). A collision takes the exact path.
-    fingerprint = flat @ np.random.default_rng(0).uniform(0.5, 1.5, size=72)
-    group, first = _first_appearance_ids(fingerprint[:, None])
-    if not np.array_equal(flat, flat[first[group]]):
+    weights = np.random.default_rng(0).uniform(0.5, 1.5, size=(2, 36))
+    group, first = _first_appearance_ids((C @ weights[0] + D @ weights[1])[:, None])
+    if not (np.array_equal(C, C[first[group]]) and np.array_equal(D, D[first[group]])):
         group, first = np.arange(count), np.arange(count)
-    exact, exact_first = _first_appearance_ids(flat[first] + 0.0)  # + 0.0: -0.0 and 0.0 compare equal
+    flat = np.concatenate([C[first], D[first]], axis=1) + 0.0  # + 0.0: -0.0 and 0.0 compare equal
+    exact, exact_first = _first_appearance_ids(flat)
     ids = exact[group]
     pairs = np.stack([fine_C[first[exact_first]], fine_D[first[exact_first]]], axis=1) + 0.0
     return ids.astype(np.int64), pairs

@@ -117,23 +117,33 @@ class PrecomputeResult:
                          strain_lower=self.strain_lower[tet], strain_upper=self.strain_upper[tet])
 
     def arrays(self):
-        """Everything but the timing, as plain arrays (the cache payload)."""
-        return dict(tet_C=self.tet_C, tet_D=self.tet_D, strain_lower=self.strain_lower,
-                    strain_upper=self.strain_upper, alpha_lower=self.alpha_lower, alpha_upper=self.alpha_upper,
-                    tet_problem=self.tet_problem, tet_rotation=self.tet_rotation, problem_tet=self.problem_tet,
-                    curve_alpha=self.curves.alpha, curve_stress=self.curves.stress,
-                    curve_linear=self.curves.linear, curve_error=self.curves.error,
-                    curve_alpha_limit=self.curves.alpha_limit,
-                    linear_tol=np.array(self.linear_tol), samples=np.array(self.samples))
+        """Everything but the timing as plain arrays: the cache payload. Per-tet arrays keep only
+        the coarse rows (a prefix of the tree's order); the finest rows follow from the inputs."""
+        coarse = int(np.count_nonzero(self.tet_problem >= 0))
+        out = {name: getattr(self, name)[:coarse] for name in _PER_TET}
+        out.update(problem_tet=self.problem_tet, curve_alpha=self.curves.alpha, curve_stress=self.curves.stress,
+                   curve_linear=self.curves.linear, curve_error=self.curves.error,
+                   curve_alpha_limit=self.curves.alpha_limit, linear_tol=np.array(self.linear_tol),
+                   samples=np.array(self.samples))
+        return out
 
     @classmethod
-    def from_arrays(cls, a):
+    def from_arrays(cls, a, fine_C, fine_D):
+        """Inverse of arrays(); fine_C, fine_D: the inputs, which are the finest rows."""
+        n = len(fine_C)
+        finest = dict(tet_C=fine_C, tet_D=fine_D, strain_lower=np.full((n, 6), -np.inf),
+                      strain_upper=np.full((n, 6), np.inf), alpha_lower=np.full((n, 6), -np.inf),
+                      alpha_upper=np.full((n, 6), np.inf), tet_problem=np.full(n, -1, dtype=np.int64),
+                      tet_rotation=np.broadcast_to(np.eye(3), (n, 3, 3)))
+        per_tet = {name: np.concatenate([a[name], finest[name].astype(a[name].dtype)]) for name in _PER_TET}
         curves = CurveSet(a["curve_alpha"], a["curve_stress"], a["curve_linear"], a["curve_error"],
                           a["curve_alpha_limit"])
-        return cls(tet_C=a["tet_C"], tet_D=a["tet_D"], strain_lower=a["strain_lower"],
-                   strain_upper=a["strain_upper"], alpha_lower=a["alpha_lower"], alpha_upper=a["alpha_upper"],
-                   tet_problem=a["tet_problem"], tet_rotation=a["tet_rotation"], problem_tet=a["problem_tet"],
-                   curves=curves, linear_tol=float(a["linear_tol"]), samples=int(a["samples"]))
+        return cls(**per_tet, problem_tet=a["problem_tet"], curves=curves, linear_tol=float(a["linear_tol"]),
+                   samples=int(a["samples"]))
+
+
+_PER_TET = ("tet_C", "tet_D", "strain_lower", "strain_upper", "alpha_lower", "alpha_upper", "tet_problem",
+            "tet_rotation")
 
 
 def basis_map(R):
@@ -153,7 +163,7 @@ def green_strain_of_basis(slot, alpha):
 
 
 def _check_inputs(tree, fine_C, fine_D, linear_tol, samples):
-    """Validated float64 copies of the inputs and the material table (ids, materials); ValueError otherwise."""
+    """Float64 copies of the inputs after the cheap checks (shapes, finite values, parameters)."""
     count = int(tree.level_tet_count[tree.finest_level])
     fine_C = np.asarray(fine_C, dtype=np.float64)
     fine_D = np.asarray(fine_D, dtype=np.float64)
@@ -166,7 +176,11 @@ def _check_inputs(tree, fine_C, fine_D, linear_tol, samples):
         raise ValueError(f"precompute: linear_tol must be a positive number, got {linear_tol}")
     if int(samples) != samples or samples < 2:
         raise ValueError(f"precompute: samples must be an integer >= 2, got {samples}")
-    ids, materials = material_table(fine_C, fine_D)
+    return fine_C, fine_D
+
+
+def _check_materials(tree, ids, materials):
+    """ValueError naming a finest tet whose C is not SPD or whose D is not symmetric PSD."""
     first_tet = tree.level_tet_start[tree.finest_level] + np.unique(ids, return_index=True)[1]
     for index, name in ((0, "fine_C"), (1, "fine_D")):
         M = materials[:, index]
@@ -182,7 +196,6 @@ def _check_inputs(tree, fine_C, fine_D, linear_tol, samples):
             if index == 1 and least[m] < -1e-12 * scale[m]:
                 raise ValueError(f"precompute: fine_D of finest tet {first_tet[m]} is not positive "
                                  f"semi-definite (smallest eigenvalue {least[m]:.3g})")
-    return fine_C, fine_D, ids, materials
 
 
 def _batches(problems, copies):
@@ -235,7 +248,7 @@ def _sample_batch(problems, stiffness, coarse_C, alphas, linear_tol):
     unit = fem.tensor_from_voigt(coarse_C[problem, :, slot] * BASIS_ENGINEERING[slot][:, None])
     stress = np.full((cases, len(alphas)), np.nan)
     error = np.full((cases, len(alphas)), np.nan)
-    linear = np.abs(sign[:, None] * alphas) * np.linalg.norm(unit, axis=(1, 2))[:, None]
+    linear = np.linalg.norm(unit, axis=(1, 2))[:, None] * alphas[None, :]  # |alpha C e_k|
     passed = np.zeros((cases, len(alphas)), dtype=bool)
     broken = np.zeros(cases, dtype=bool)
     failed_at = np.full(cases, len(alphas))
@@ -279,15 +292,12 @@ def relax_subproblem(tree, fine_C, tet, displacement_gradient):
     return float(relaxed.energy[0]) * problem.scale ** 3, relaxed.P_avg[0]
 
 
-def _rotate_batch(M, R):
-    """rotate_stiffness for (n, 6, 6) matrices and (n, 3, 3) signed permutations (at most 48 distinct)."""
-    out = np.empty_like(M)
-    unique, inverse = np.unique(R.reshape(len(R), 9), axis=0, return_inverse=True)
-    for index, r in enumerate(unique):
-        rows = inverse.ravel() == index
-        T = voigt_rotation(r.reshape(3, 3))
-        out[rows] = T @ M[rows] @ T.T
-    return out
+def _rotation_groups(R):
+    """Group (n, 3, 3) signed permutations: yields (matrix, row mask) per distinct one (at most 48)."""
+    code = ((np.rint(R).astype(np.int64) + 1).reshape(len(R), 9) * 3 ** np.arange(9)).sum(axis=1)
+    unique, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+    for index in range(len(unique)):
+        yield R[first[index]], inverse == index
 
 
 def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry, log):
@@ -323,11 +333,13 @@ def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry
         offset = len(problem_tet)
         tet_problem[rows] = offset + p
         tet_rotation[rows] = R
-        tet_C[rows] = _rotate_batch(C_rep[p], R)
-        tet_D[rows] = _rotate_batch(D_rep[p], R)
-        for r in np.unique(R.reshape(len(R), 9), axis=0):
-            same = np.all(R.reshape(len(R), 9) == r, axis=1)
-            source, flip = basis_map(r.reshape(3, 3))
+        for r, same in _rotation_groups(R):
+            # A rotated copy has the rotated constants (rotate_stiffness: T C T^T) and, per basis,
+            # the range of the representative's basis it maps to, mirrored where the sign flips.
+            T6 = voigt_rotation(r)
+            tet_C[rows[same]] = T6 @ C_rep[p[same]] @ T6.T
+            tet_D[rows[same]] = T6 @ D_rep[p[same]] @ T6.T
+            source, flip = basis_map(r)
             plus = np.where(flip, 1, 0)
             alpha_upper[rows[same]] = lim[p[same]][:, source, plus]
             alpha_lower[rows[same]] = -lim[p[same]][:, source, 1 - plus]
@@ -367,20 +379,26 @@ def precompute_levels(tree, fine_C, fine_D, linear_tol=0.05, samples=24, cache_d
     Returns a PrecomputeResult. Raises ValueError on degenerate input.
     """
     began = time.perf_counter()
-    fine_C, fine_D, ids, materials = _check_inputs(tree, fine_C, fine_D, linear_tol, samples)
+    fine_C, fine_D = _check_inputs(tree, fine_C, fine_D, linear_tol, samples)
+    # A cache entry is only ever written for inputs that passed every check, so a hit needs no more.
     key = cache.cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry)
     if cache_dir is not None:
         arrays = cache.load(cache_dir, key, log)
         if arrays is not None:
-            result = PrecomputeResult.from_arrays(arrays)
+            result = PrecomputeResult.from_arrays(arrays, fine_C, fine_D)
             result.cache_hit = True
             result.seconds = time.perf_counter() - began
             log(f"precompute: loaded from cache ({result.distinct_problems} distinct sub-problems) "
                 f"in {result.seconds:.3f} s")
             return result
+    ids, materials = material_table(fine_C, fine_D)
+    _check_materials(tree, ids, materials)
     result = _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry, log)
     if cache_dir is not None:
-        cache.save(cache_dir, key, result.arrays())
+        try:
+            cache.save(cache_dir, key, result.arrays())
+        except OSError as error:  # an unwritable cache costs the next run time, not this run its result
+            log(f"precompute: could not write the cache in {cache_dir} ({error}); continuing without it")
     result.seconds = time.perf_counter() - began
     log(f"precompute: {result.distinct_problems} distinct sub-problems in {result.seconds:.2f} s")
     return result

@@ -24,9 +24,9 @@ BOUNDARY_TOL = 1e-9
 MIN_DET_F = 1e-3
 MAX_NEWTON = 30
 MAX_HALVINGS = 12
-# Newton stops when |interior residual| <= RESIDUAL_TOL * |element forces| (quadratic convergence
-# takes it from ~1e-6 to ~1e-12 in one step, so this costs at most one extra iteration).
-RESIDUAL_TOL = 1e-10
+# Newton stops when |interior residual| <= RESIDUAL_TOL * |element forces|: the averaged stress is
+# then good to ~1e-9 relative (measured against 1e-10), far below any linear_tol, for one fewer iteration.
+RESIDUAL_TOL = 1e-8
 # A line-search step is accepted when the energy does not rise by more than this (relative) roundoff.
 ENERGY_SLACK = 1e-12
 # Basis index (Voigt slot) -> engineering strain of the paper's basis tensor: 2 for the shears.
@@ -144,9 +144,8 @@ class Batch:
     def gather(self, element_vectors):
         """Assemble coupled elements' (E_c, 12, ...) vectors onto the interior dofs."""
         flat = element_vectors.reshape(len(self.coupled) * 12, -1)[self.grad_src]
-        out = np.zeros((self.dof_count, flat.shape[1]))
-        np.add.at(out, self.grad_dst, flat)
-        return out
+        return np.stack([np.bincount(self.grad_dst, flat[:, i], minlength=self.dof_count)
+                         for i in range(flat.shape[1])], axis=1)
 
     def case_mean(self, values):
         """Volume average per case of per-element values (E, ...)."""

@@ -81,18 +81,51 @@ def two_material(kuhn_tree):
     return results
 
 
+def closed_form_deviation(C, slot, alpha):
+    """(|P - L|, |L|) for the uniform F = I + alpha H_slot: StVK stress vs the linear prediction L."""
+    F = np.eye(3) + alpha * BASES[slot]
+    P = F @ fem.tensor_from_voigt(C @ fem.green_strain_voigt(F[None])[0])
+    engineering = 2.0 if slot >= 3 else 1.0
+    L = fem.tensor_from_voigt(alpha * engineering * C[:, slot])
+    return np.linalg.norm(P - L), np.linalg.norm(L)
+
+
 def closed_form_limit(C, slot, sign, alphas, tol):
     """Largest sampled |alpha| whose homogeneous StVK stress stays within tol of alpha C e (all below too)."""
     limit = alphas[0]
     for a in alphas:
-        F = np.eye(3) + sign * a * BASES[slot]
-        P = F @ fem.tensor_from_voigt(C @ fem.green_strain_voigt(F[None])[0])
-        engineering = 2.0 if slot >= 3 else 1.0
-        L = fem.tensor_from_voigt(sign * a * engineering * C[:, slot])
-        if np.linalg.norm(P - L) > tol * np.linalg.norm(L):
+        error, linear = closed_form_deviation(C, slot, sign * a)
+        if error > tol * linear:
             break
         limit = a
     return limit
+
+
+# ---------------------------------------------------------------- element math
+
+def test_element_gradient_and_hessian_match_finite_differences():
+    rng = np.random.default_rng(3)
+    rest = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) + 0.1 * rng.normal(size=(2, 4, 3))
+    G, V = fem.shape_gradients(rest)
+    C = np.stack([ORTHO, STIFF])
+    x = rest + 0.2 * rng.normal(size=rest.shape)
+    energy, gradient, F, P, Sv = fem.element_state(x, G, V, C)
+    hessian = fem.element_hessian(F, G, V, C, Sv)
+    h = 1e-6
+    for dof in range(12):
+        plus, minus = x.reshape(2, 12).copy(), x.reshape(2, 12).copy()
+        plus[:, dof] += h
+        minus[:, dof] -= h
+        e_plus, g_plus, *_ = fem.element_state(plus.reshape(2, 4, 3), G, V, C)
+        e_minus, g_minus, *_ = fem.element_state(minus.reshape(2, 4, 3), G, V, C)
+        np.testing.assert_allclose(gradient[:, dof], (e_plus - e_minus) / (2 * h), rtol=1e-6, atol=1e-6 * np.abs(gradient).max())
+        np.testing.assert_allclose(hessian[:, :, dof], (g_plus - g_minus) / (2 * h), rtol=1e-5,
+                                   atol=1e-6 * np.abs(hessian).max())
+    # The force on vertices 1..3 is -V P Dm^-T (DESIGN.md 3).
+    Dm = np.stack([rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0], rest[:, 3] - rest[:, 0]], axis=2)
+    H = -V[:, None, None] * P @ np.swapaxes(np.linalg.inv(Dm), 1, 2)
+    np.testing.assert_allclose(-gradient.reshape(2, 4, 3)[:, 1:], np.swapaxes(H, 1, 2), rtol=1e-12,
+                               atol=1e-12 * np.abs(H).max())
 
 
 # ---------------------------------------------------------------- homogeneous bodies
@@ -112,9 +145,11 @@ def test_homogeneous_body_gives_back_fine_C_and_D_at_every_level(cube_tree, name
     assert np.all(result.strain_lower[coarse] < 0) and np.all(result.strain_upper[coarse] > 0)
 
 
-def test_homogeneous_range_matches_the_closed_form(cube_tree):
-    """The relaxed body stays affine, so the range is that of one uniformly strained StVK point."""
-    C = isotropic_stiffness(1e6, 0.3)
+@pytest.mark.parametrize("C", [isotropic_stiffness(1e6, 0.3), ORTHO], ids=["isotropic", "rotated orthotropic"])
+def test_homogeneous_range_matches_the_closed_form(cube_tree, C):
+    """The relaxed body stays affine, so the range is that of one uniformly strained StVK point.
+
+    The anisotropic case matters: only there is P = F S unsymmetric under a shear basis."""
     tol = 0.05
     result = precompute_levels(cube_tree, uniform(cube_tree, C), np.zeros((finest_count(cube_tree), 6, 6)),
                                linear_tol=tol, cache_dir=None, log=quiet)
@@ -129,8 +164,15 @@ def test_homogeneous_range_matches_the_closed_form(cube_tree):
             expected = (upper + 0.5 * upper ** 2, -lower + 0.5 * lower ** 2) if slot < 3 else (2 * upper, -2 * lower)
             assert result.strain_upper[tet, slot] == pytest.approx(expected[0], rel=1e-12)
             assert result.strain_lower[tet, slot] == pytest.approx(expected[1], rel=1e-12)
+            # The sampled deviations themselves (the full, unsymmetric P enters the criterion).
+            curves = result.curve_for(tet)
+            for side in (0, 1):
+                sampled = ~np.isnan(curves.error[slot, side])
+                assert sampled.sum() >= 10
+                expected_error = [closed_form_deviation(C, slot, a)[0] for a in curves.alpha[slot, side, sampled]]
+                np.testing.assert_allclose(curves.error[slot, side, sampled], expected_error, rtol=1e-6)
     # A homogeneous body is linear only for a few percent of strain at 5 %.
-    assert 0.005 < result.strain_upper[0, 0] < 0.1
+    assert np.all((0.005 < result.strain_upper[0]) & (result.strain_upper[0] < 0.1))
 
 
 def test_admissible_range_shrinks_with_the_tolerance(cube_tree):
@@ -221,19 +263,36 @@ def test_coarse_energy_equals_relaxed_fine_energy(kuhn_tree, two_material):
     assert 0.5 * kuhn_tree.tet_rest_volume[0] * e @ voigt @ e > 1.05 * fine_energy
 
 
-def test_cube_symmetry_merging_matches_solving_every_class(cube_tree):
-    stiff = inclusion(cube_tree, 0.35, centre=(0.3, 0.6, 0.5))
-    fine_C = np.where(stiff[:, None, None], ORTHO, SOFT)
+@pytest.mark.parametrize("split", ["kuhn", "five"])
+def test_cube_symmetry_merging_matches_solving_every_class(cube_tree, split):
+    """Merged sub-problems must give what solving each translation class directly gives.
+
+    Kuhn: an off-centre anisotropic inclusion (merges by the central inversion only).
+    Five: the paper's split, whose corner tets are mirror images: with a centred ball, tets merge
+    under reflections that reverse shear bases, and the ranges are not symmetric in +-alpha,
+    so a wrong sign mapping would show.
+    """
+    if split == "kuhn":
+        tree = cube_tree
+        stiff = inclusion(tree, 0.35, centre=(0.3, 0.6, 0.5))
+        fine_C = np.where(stiff[:, None, None], ORTHO, SOFT)
+    else:
+        tree = build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0), cube_split="five"), levels=3)
+        stiff = inclusion(tree, 0.45, centre=(0.5, 0.5, 0.5))
+        fine_C = np.where(stiff[:, None, None], STIFF, SOFT)
     fine_D = 0.02 * fine_C
-    merged = precompute_levels(cube_tree, fine_C, fine_D, cache_dir=None, log=quiet)
-    direct = precompute_levels(cube_tree, fine_C, fine_D, cache_dir=None, log=quiet, symmetry=False)
+    merged = precompute_levels(tree, fine_C, fine_D, cache_dir=None, log=quiet)
+    direct = precompute_levels(tree, fine_C, fine_D, cache_dir=None, log=quiet, symmetry=False)
     assert merged.distinct_problems < direct.distinct_problems
+    coarse = coarse_rows(tree)
+    if split == "five":
+        assert np.any(merged.alpha_upper[coarse] != -merged.alpha_lower[coarse])
     scale = np.abs(fine_C).max()
     np.testing.assert_allclose(merged.tet_C, direct.tet_C, rtol=0, atol=1e-10 * scale)
     np.testing.assert_allclose(merged.tet_D, direct.tet_D, rtol=0, atol=1e-10 * 0.02 * scale)
     np.testing.assert_array_equal(merged.strain_lower, direct.strain_lower)
     np.testing.assert_array_equal(merged.strain_upper, direct.strain_upper)
-    for tet in range(int(cube_tree.level_tet_start[-1])):
+    for tet in range(int(tree.level_tet_start[-1])):
         a, b = merged.curve_for(tet), direct.curve_for(tet)
         np.testing.assert_allclose(a.stress, b.stress, rtol=1e-8, equal_nan=True)
         np.testing.assert_array_equal(a.alpha, b.alpha)
