@@ -38,8 +38,9 @@ class TetCurves:
     (xx, yy, zz, yz, xz, xy = paper m 1, 2, 3, 6, 5, 4); axis 1: sign (0: alpha > 0, 1: alpha < 0).
 
     alpha (6, 2, S) signed; stress (6, 2, S): |volume-averaged P| (Pa, Frobenius; NaN after a
-    collapse or more than CURVE_TAIL samples past the first failure); linear (6, 2, S): |alpha C e_k| (Pa); error (6, 2, S): |P_avg - alpha C e_k| (Pa), the
-    criterion is error <= linear_tol * linear; alpha_lower, alpha_upper (6,): limiting alphas;
+    collapse or more than CURVE_TAIL samples past the first failure); linear (6, 2, S):
+    |alpha C e_k| (Pa); error (6, 2, S): |P_avg - alpha C e_k| (Pa), the criterion being
+    error <= linear_tol * linear; alpha_lower, alpha_upper (6,): limiting alphas;
     strain_lower, strain_upper (6,): the admissible Green strain range they give.
     """
     alpha: np.ndarray

@@ -105,7 +105,8 @@ def closed_form_limit(C, slot, sign, alphas, tol):
 
 def test_element_gradient_and_hessian_match_finite_differences():
     rng = np.random.default_rng(3)
-    rest = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) + 0.1 * rng.normal(size=(2, 4, 3))
+    unit = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    rest = unit + 0.1 * rng.normal(size=(2, 4, 3))  # two seeded, well-shaped, positively oriented tets
     G, V = fem.shape_gradients(rest)
     C = np.stack([ORTHO, STIFF])
     x = rest + 0.2 * rng.normal(size=rest.shape)
@@ -118,7 +119,8 @@ def test_element_gradient_and_hessian_match_finite_differences():
         minus[:, dof] -= h
         e_plus, g_plus, *_ = fem.element_state(plus.reshape(2, 4, 3), G, V, C)
         e_minus, g_minus, *_ = fem.element_state(minus.reshape(2, 4, 3), G, V, C)
-        np.testing.assert_allclose(gradient[:, dof], (e_plus - e_minus) / (2 * h), rtol=1e-6, atol=1e-6 * np.abs(gradient).max())
+        np.testing.assert_allclose(gradient[:, dof], (e_plus - e_minus) / (2 * h), rtol=1e-6,
+                                   atol=1e-6 * np.abs(gradient).max())
         np.testing.assert_allclose(hessian[:, :, dof], (g_plus - g_minus) / (2 * h), rtol=1e-5,
                                    atol=1e-6 * np.abs(hessian).max())
     # The force on vertices 1..3 is -V P Dm^-T (DESIGN.md 3).
