@@ -29,7 +29,10 @@ def level0_mesh(geometry, scene_dir="."):
         return voxelized_mesh(surface, geometry.pitch, name="Sphere")
     if isinstance(geometry, MeshFile):
         path = geometry.path if os.path.isabs(geometry.path) else os.path.join(scene_dir, geometry.path)
-        surface = load_surface(path)
+        try:
+            surface = load_surface(path)
+        except MeshError as error:  # the file is the scene's field: say which
+            raise SceneError(f"MeshFile.path: {error}") from None
         surface.apply_scale(geometry.scale)
         surface.apply_translation(geometry.offset)
         return voxelized_mesh(surface, geometry.pitch, name=f"MeshFile.path {path!r}")

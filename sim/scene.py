@@ -5,6 +5,7 @@ A scene file builds one ``Scene`` and names it ``SCENE``; variants are made with
 Coordinates: y is up, gravity points along -y by default.
 """
 import difflib
+import inspect
 import re
 from dataclasses import dataclass, field, fields
 from typing import Callable
@@ -173,8 +174,8 @@ class Levels:
     linear_tol: float = 0.05
     coarsen_tol: float = 0.25
     hysteresis: float = 0.7
-    recovery_tol: float | None = 0.25
-    recovery_floor: float = 1e-4
+    recovery_tol: float | None = 0.1
+    recovery_floor: float = 1e-3
     precompute_samples: int = 24
     switch_interval: int = 4
 
@@ -260,19 +261,39 @@ class Scene:
 SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene)
 
 
+def _scene_functions():
+    """The functions a scene file calls, by name (their TypeErrors are the user's)."""
+    from sim import materials
+    return {f.__name__: f for f in (materials.isotropic, materials.orthotropic, materials.anisotropic,
+                                    materials.rotated, regions)}
+
+
 def explain_type_error(error):
-    """Turn a dataclass 'unexpected keyword' TypeError into 'Class has no field x (did you mean y?)'."""
-    match = re.search(r"(\w+)\.__init__\(\) got an unexpected keyword argument '(\w+)'", str(error))
+    """Turn a TypeError from a scene class or a scene function into one line naming the field:
+    'Class has no field x (did you mean y?)', 'isotropic() has no argument x (...)',
+    "Scene needs the field 'name'", "isotropic() needs the argument 'density'"; None for any other."""
+    text = str(error)
+    classes = {cls.__name__: [f.name for f in fields(cls)] for cls in SCENE_CLASSES}
+    functions = {name: list(inspect.signature(f).parameters) for name, f in _scene_functions().items()}
+    unknown = re.search(r"(\w+)(\.__init__)?\(\) got an unexpected keyword argument '(\w+)'", text)
+    missing = re.search(r"(\w+)(\.__init__)?\(\) missing \d+ required (?:positional|keyword-only) "
+                        r"arguments?: (.*)$", text)
+    match = unknown or missing
     if not match:
         return None
-    class_name, wrong = match.groups()
-    for cls in SCENE_CLASSES:
-        if cls.__name__ == class_name:
-            names = [f.name for f in fields(cls)]
-            close = difflib.get_close_matches(wrong, names, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else f" (fields: {', '.join(names)})"
-            return f"{class_name} has no field {wrong!r}{hint}"
-    return None
+    owner, is_class = match.group(1), bool(match.group(2))
+    names = (classes if is_class else functions).get(owner)
+    if names is None:
+        return None
+    what = f"{owner}" if is_class else f"{owner}()"
+    noun = "field" if is_class else "argument"
+    if missing:
+        needed = re.findall(r"'(\w+)'", match.group(3))
+        return f"{what} needs the {noun}{'s' if len(needed) > 1 else ''} {', '.join(repr(n) for n in needed)}"
+    wrong = match.group(3)
+    close = difflib.get_close_matches(wrong, names, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else f" ({noun}s: {', '.join(names)})"
+    return f"{what} has no {noun} {wrong!r}{hint}"
 
 
 def fixed_mask(scene, rest_positions):

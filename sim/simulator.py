@@ -43,7 +43,7 @@ class SwitchingOptions:
     hysteresis: float = 0.7
     coarsen_tol: float = 0.25
     recovery_tol: float | None = None
-    recovery_floor: float = 1e-4
+    recovery_floor: float = 1e-3
 
 
 # A strain range wider than this counts as unbounded (the finest level has no condition).
