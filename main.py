@@ -6,7 +6,6 @@ GGUI window opens. Exit status: 0 done, 2 bad input, 3 the simulation blew up.
 """
 import argparse
 import ast
-import csv
 import dataclasses
 import glob
 import os
@@ -52,6 +51,32 @@ def parse_args(argv):
 
 
 # ------------------------------------------------------------------ scenes
+def scene_code_line(error, path):
+    """(file, line) of the innermost frame of ``error``'s traceback in scene code: the scene
+    file at ``path``, a file beside it or one in scenes/ (a scene it imports); None if none."""
+    if isinstance(error, SyntaxError) and error.filename:
+        return error.filename, error.lineno
+    folders = {os.path.dirname(os.path.abspath(path)), SCENES_DIR}
+    found, tb = None, error.__traceback__
+    while tb is not None:
+        filename = tb.tb_frame.f_code.co_filename  # "<string>" for dataclass-made __init__
+        if not filename.startswith("<") and os.path.dirname(os.path.abspath(filename)) in folders:
+            found = (filename, tb.tb_lineno)
+        tb = tb.tb_next
+    return found
+
+
+def scene_mistake(error, path):
+    """One line for an exception raised by scene code (its lines or a predicate it defines),
+    'file:line: Type: message'; None when the exception came from elsewhere (a bug, not the user's)."""
+    where = scene_code_line(error, path)
+    if where is None:
+        return None
+    if isinstance(error, SyntaxError):
+        return f"{where[0]}:{where[1]}: syntax error: {error.msg}"
+    return f"{where[0]}:{where[1]}: {type(error).__name__}: {' '.join(str(error).split())}"
+
+
 def load_scene(path):
     """Run a scene file and return its SCENE, turning user mistakes into one-line UserErrors."""
     from hierarchy.mesh import MeshError
@@ -60,17 +85,23 @@ def load_scene(path):
 
     if not os.path.isfile(path):
         raise UserError(f"{path}: no such scene file (try: python main.py --list)")
-    if SCENES_DIR not in sys.path:
-        sys.path.insert(0, SCENES_DIR)
+    for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project and scenes/_root
+        if folder not in sys.path:
+            sys.path.insert(0, folder)
     try:
         namespace = runpy.run_path(path, run_name="scene")
     except (SceneError, MaterialError, MeshError) as error:
-        raise UserError(f"{path}: {error}") from None
-    except TypeError as error:
-        message = explain_type_error(error)
+        where = scene_code_line(error, path)
+        raise UserError(f"{where[0]}:{where[1]}: {error}" if where else f"{path}: {error}") from None
+    except Exception as error:  # anything else a scene file's own code raises is the user's mistake
+        explained = explain_type_error(error) if isinstance(error, TypeError) else None
+        where = scene_code_line(error, path)
+        if explained is not None:
+            raise UserError(f"{where[0]}:{where[1]}: {explained}" if where else f"{path}: {explained}") from None
+        message = scene_mistake(error, path)
         if message is None:
             raise
-        raise UserError(f"{path}: {message}") from None
+        raise UserError(message) from None
     scene = namespace.get("SCENE")
     if not isinstance(scene, Scene):
         raise UserError(f"{path}: defines no SCENE = Scene(...)")
@@ -259,6 +290,12 @@ def main(argv=None):
     except BlowUp as error:
         print(f"error: {args.scene}: {error}", file=sys.stderr)
         return EXIT_BLOW_UP
+    except Exception as error:  # a predicate the scene defines (fixed, region, probes) failed
+        message = scene_mistake(error, args.scene)
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted: frames written so far are complete", file=sys.stderr)
         return 130

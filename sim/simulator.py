@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from sim.elements import (deformation_gradient, green_strain, mat6, stable_pk1, strain_voigt,
-                          stress_tensor, vec6, viscous_pk2)
+from sim.elements import (deformation_gradient, green_strain, stable_pk1, strain_voigt,
+                          vec6, viscous_pk2)
 
 
 @dataclass

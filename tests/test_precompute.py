@@ -244,7 +244,7 @@ def test_two_material_C_lies_between_reuss_and_voigt(kuhn_tree, two_material):
 
 
 def test_more_stiff_material_gives_a_stiffer_coarse_tet(kuhn_tree, two_material):
-    (small_C, small), (large_C, large) = two_material[0.25], two_material[0.35]
+    (_, small), (_, large) = two_material[0.25], two_material[0.35]
     assert inclusion(kuhn_tree, 0.35).sum() > inclusion(kuhn_tree, 0.25).sum()
     gain = np.linalg.eigvalsh(large.tet_C[0] - small.tet_C[0])
     assert gain.min() > 0, f"more stiff material made tet 0 softer in some direction: {gain}"
