@@ -1,0 +1,198 @@
+"""Bad input gets one line naming the file and the field, and exit status 2 (DESIGN.md 7).
+
+Every bad scene is the same small valid scene with one mistake, written to a temp folder and
+run through ``main.main`` in-process (stderr captured); two of them also in a real subprocess.
+The valid scene itself must run (exit 0), so each failure is the mistake's and nothing else's.
+Scenes outside scenes/ need no path set-up: load_scene puts the project and scenes/ on sys.path.
+"""
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+import main
+import sim.body
+from sim.materials import isotropic
+from sim.scene import Box, Levels, Scene, SceneError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# The valid scene: a 2 x 1 x 1 cube bar (12 tets), two levels, held at x = 0, one frame.
+PARTS = dict(
+    imports="",
+    geometry="Box(cells=(2, 1, 1), size=(0.5, 0.25, 0.25))",
+    material="isotropic(E=1.0e6, nu=0.3, density=1000.0)",
+    simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9)",
+    levels="Levels(count=2)",
+    extra="",
+)
+TEMPLATE = """\
+import numpy as np
+from sim.materials import anisotropic, isotropic, isotropic_stiffness
+from sim.scene import Box, Levels, MeshFile, Scene, Simulation
+{imports}
+SCENE = Scene(
+    name="bad_scene",
+    geometry={geometry},
+    material={material},
+    simulation={simulation},
+    levels={levels},{extra}
+)
+"""
+
+# A unit cube surface with its top face missing: a valid OBJ that is not watertight.
+OPEN_CUBE_OBJ = """\
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+v 0 1 1
+f 1 3 2
+f 1 4 3
+f 5 6 7
+f 5 7 8
+f 1 2 6
+f 1 6 5
+f 2 3 7
+f 2 7 6
+f 4 1 5
+f 4 5 8
+"""
+
+# id: (changes to PARTS, what the one line must say besides the file name)
+CASES = {
+    "unknown_field": (dict(simulation="Simulation(frame=1)"),
+                      ["Simulation has no field 'frame'", "did you mean 'frames'?"]),
+    "unknown_scene_field": (dict(extra="\n    probe={},"), ["Scene has no field 'probe'", "did you mean 'probes'?"]),
+    "unknown_material_argument": (dict(material="isotropic(E=1.0e6, nu=0.3, densty=1000.0)"),
+                                  ["isotropic() has no argument 'densty'", "did you mean 'density'?"]),
+    "missing_material_argument": (dict(material="isotropic(E=1.0e6, nu=0.3)"),
+                                  ["isotropic() needs the argument 'density'"]),
+    "nu_one_half": (dict(material="isotropic(E=1.0e6, nu=0.5, density=1000.0)"), ["nu must lie in (-1, 0.5)"]),
+    "nu_below_minus_one": (dict(material="isotropic(E=1.0e6, nu=-1.2, density=1000.0)"),
+                           ["nu must lie in (-1, 0.5)", "-1.2"]),
+    "C_not_positive_definite": (dict(material="anisotropic(np.diag([1e6, 1e6, 1e6, 1e6, 1e6, -1e6]), density=1000.0)"),
+                                ["C is not positive definite"]),
+    "C_not_symmetric": (dict(imports="C = isotropic_stiffness(1.0e6, 0.3)\nC[0, 1] += 1.0e5",
+                             material="anisotropic(C, density=1000.0)"), ["C is not symmetric"]),
+    "density_zero": (dict(material="isotropic(E=1.0e6, nu=0.3, density=0.0)"), ["density must be positive"]),
+    "density_negative": (dict(material="isotropic(E=1.0e6, nu=0.3, density=-1000.0)"), ["density must be positive"]),
+    "mesh_missing": (dict(geometry="MeshFile(path='missing.obj', pitch=0.25)", simulation="Simulation(frames=1)"),
+                     ["MeshFile.path", "missing.obj", "does not exist"]),
+    "mesh_not_watertight": (dict(geometry="MeshFile(path='open_cube.obj', pitch=0.25)", simulation="Simulation(frames=1)"),
+                            ["MeshFile.path", "open_cube.obj", "not watertight"]),
+    "fixed_selects_nothing": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] < -1.0)"),
+                              ["Simulation.fixed", "selects no vertex"]),
+    "dt_above_stable_limit": (dict(simulation="Simulation(frames=1, dt=0.01, fixed=lambda X: X[:, 0] <= 1e-9)"),
+                              ["Simulation.dt", "exceeds the stable limit"]),
+    # 8 levels of 192 level-0 tets: 4e8 tets, ~80 GiB of fields
+    "hierarchy_too_deep": (dict(geometry="Box(cells=(8, 2, 2))", levels="Levels(count=8)"), ["Levels.count", "GiB"]),
+    "name_error": (dict(material="rubber"), ["NameError", "rubber"]),
+    "syntax_error": (dict(levels="Levels(count=2"), ["syntax error"]),
+    "predicate_raises": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 3] <= 0)"),
+                         ["IndexError", "index 3 is out of bounds"]),
+}
+
+
+def write_scene(folder, **changes):
+    path = folder / "bad_scene.py"
+    path.write_text(TEMPLATE.format(**{**PARTS, **changes}))
+    (folder / "open_cube.obj").write_text(OPEN_CUBE_OBJ)
+    return path
+
+
+def run_main(argv, capsys):
+    """(exit status, stderr) of main.main(argv)."""
+    status = main.main([str(a) for a in argv])
+    return status, capsys.readouterr().err
+
+
+@pytest.fixture
+def tmp_cwd(tmp_path, monkeypatch):
+    """Run in a temp folder: out/ and the precompute cache of these throwaway scenes land there."""
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def assert_one_line(err, path, expected):
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, f"expected one line on stderr, got:\n{err}"
+    line = lines[0]
+    assert line.startswith("error: "), line
+    assert str(path) in line, f"the message does not name the scene file {path}: {line}"
+    for text in expected:
+        assert text in line, f"{text!r} missing from: {line}"
+
+
+def test_the_valid_scene_runs(tmp_cwd, capsys):
+    path = write_scene(tmp_cwd)
+    status, err = run_main([path, "--headless", "--renderer", "null", "--no-video", "--out", tmp_cwd / "out"], capsys)
+    assert status == 0, err
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_scene_gives_one_line_and_status_2(tmp_cwd, capsys, case):
+    changes, expected = CASES[case]
+    path = write_scene(tmp_cwd, **changes)
+    status, err = run_main([path, "--headless", "--renderer", "null", "--no-video", "--out", tmp_cwd / "out"], capsys)
+    assert status == main.EXIT_BAD_INPUT, f"exit status {status}, stderr:\n{err}"
+    assert_one_line(err, path, expected)
+
+
+def test_errors_name_the_scene_line(tmp_cwd, capsys):
+    """A mistake made while the file runs points at its line (the material is on line 8)."""
+    path = write_scene(tmp_cwd, material="isotropic(E=1.0e6, nu=0.7, density=1000.0)")
+    status, err = run_main([path, "--info"], capsys)
+    assert status == 2 and f"{path}:8: " in err, err
+
+
+@pytest.mark.parametrize("case", ["unknown_field", "C_not_positive_definite"])
+def test_bad_scene_in_a_real_process(tmp_path, case):
+    """The same through the interpreter: status 2 and stderr is the one line (no traceback)."""
+    changes, expected = CASES[case]
+    path = write_scene(tmp_path, **changes)
+    done = subprocess.run([sys.executable, os.path.join(ROOT, "main.py"), str(path), "--headless"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert_one_line(done.stderr, path, expected)
+
+
+def test_hierarchy_size_is_refused_before_allocating(monkeypatch):
+    """build_tree estimates the memory from the level-0 count and never builds the levels."""
+    def must_not_build(*args, **kwargs):
+        raise AssertionError("build_hierarchy was called for a hierarchy that cannot fit")
+
+    monkeypatch.setattr(sim.body, "build_hierarchy", must_not_build)
+    scene = Scene(name="deep", geometry=Box(cells=(8, 2, 2)), levels=Levels(count=8),
+                  material=isotropic(E=1.0e6, nu=0.3, density=1000.0))
+    start = time.perf_counter()
+    with pytest.raises(SceneError, match=r"Levels.count: 8 levels of 192 level-0 tets"):
+        sim.body.build_tree(scene)
+    assert time.perf_counter() - start < 5.0
+    assert sim.body.estimate_memory(192, 8) > sim.body.MEMORY_LIMIT_BYTES > sim.body.estimate_memory(192, 3)
+
+
+# ------------------------------------------------------------------ command-line mistakes
+CANTILEVER = os.path.join(ROOT, "scenes", "cantilever.py")
+MESH_DROP = os.path.join(ROOT, "scenes", "mesh_drop.py")
+
+
+@pytest.mark.parametrize("argv, expected", [
+    ([os.path.join(ROOT, "scenes", "no_such_scene.py")], ["no_such_scene.py", "no such scene file"]),
+    ([CANTILEVER, "--mode", "uniform", "--level", "7"], ["command line", "Levels.uniform_level", "0..2", "7"]),
+    ([CANTILEVER, "--res", "wide"], ["--res", "WxH"]),
+    ([CANTILEVER, "--mesh", "torus.obj"], ["--mesh", "not built from a mesh file"]),
+    ([MESH_DROP, "--mesh", "no_such_mesh.obj"], ["MeshFile.path", "no_such_mesh.obj", "does not exist"]),
+], ids=["no_scene_file", "level_out_of_range", "bad_resolution", "mesh_for_a_box", "mesh_missing"])
+def test_command_line_mistakes(tmp_cwd, capsys, argv, expected):
+    status, err = run_main(argv + ["--headless", "--renderer", "null", "--no-video"], capsys)
+    assert status == main.EXIT_BAD_INPUT, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    for text in expected:
+        assert text in err, f"{text!r} missing from: {err}"

@@ -1,0 +1,312 @@
+"""Every scene in scenes/ runs headless and behaves physically (STYLE.md 12, DESIGN.md 7).
+
+Each scene file found by glob is loaded the way main.py loads it and stepped for a few
+frames with ``Run`` (no viewer). Every frame of every scene must have finite positions,
+det F > 0 in every active tet (computed here from the positions, in float64) and its
+fixed vertices at rest. Then each scene gets a physical check keyed by its name; a new
+scene without one still gets the check for its kind (free fall for a free body, a sag
+along gravity for a held one), so adding a file to scenes/ is enough to have it tested.
+
+Runs are short: a few frames, and for the two anisotropic blocks ``Levels.max_level=1``
+(level 2 would need ~4x smaller steps there; the comparison does not need it).
+Levels.count is never changed, so the precomputed constants are the ones main.py caches.
+"""
+import dataclasses
+import glob
+import os
+import time
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from main import load_scene
+from sim.runner import Run
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCENE_FILES = sorted(glob.glob(os.path.join(ROOT, "scenes", "[!_]*.py")))
+CACHE_DIR = os.path.join(ROOT, ".cache", "precompute")
+
+# frames: enough for the scene's physical check; levels: Levels fields replaced to keep it short.
+SMOKE = {
+    "cantilever": dict(frames=2),     # refines near the wall from frame 1: steps of 0.12 ms
+    "stiff_soft_block": dict(frames=2),
+    "anisotropic_block": dict(frames=4, levels=dict(max_level=1)),
+    "anisotropic_block_rotated": dict(frames=4, levels=dict(max_level=1)),
+    "rubber_ball": dict(frames=12),   # first contact in frame 10 (0.5 m drop), rebound by frame 12
+    "mesh_drop": dict(frames=4),      # still falling: contact comes in frame 7
+}
+DEFAULT_SMOKE = dict(frames=3)
+
+# Positions are f32 (main.py's default): a fixed vertex may only differ from its rest position
+# by rounding (hanging midpoints are recomputed as (a + b) / 2 in f32; ulp at 1 m is 1.2e-7 m).
+FIXED_TOL = 1e-6       # m
+GROUND_TOL = 1e-6      # m; the integrator clamps simulated vertices to the ground exactly
+
+
+def scene_name(path):
+    return os.path.splitext(os.path.basename(path))[0]
+
+
+@dataclasses.dataclass
+class Frame:
+    """The state after one frame, copied to numpy (float64)."""
+    time: float
+    dt: float                # the largest step of the frame, s
+    x: np.ndarray            # (N, 3) m
+    needed: np.ndarray       # (N,) bool: used or hanging, the vertices that carry the body
+    dof: np.ndarray          # (N,) bool: used and not hanging, the vertices that carry mass
+    mass: np.ndarray         # (N,) kg, lumped on the active set
+    active: np.ndarray       # (T,) bool
+    strain: np.ndarray       # (T,) Green strain magnitude
+    surface_y_min: float     # lowest point of the visible surface, m
+    probes: dict
+
+
+@dataclasses.dataclass
+class Trajectory:
+    name: str
+    scene: object
+    run: Run
+    rest: Frame              # the state before the first step
+    frames: list
+    setup_seconds: float
+    run_seconds: float
+
+    def com(self, frame):
+        """Centre of mass (3,) of the active set, m."""
+        return (frame.mass[frame.dof, None] * frame.x[frame.dof]).sum(axis=0) / frame.mass[frame.dof].sum()
+
+
+def snapshot(run, dt):
+    sim = run.sim
+    used = sim.vertex_used.to_numpy().astype(bool)
+    hanging = sim.vertex_hanging.to_numpy().astype(bool)
+    positions, _, _ = run.surface()
+    return Frame(time=run.time, dt=dt, x=sim.x.to_numpy().astype(np.float64), needed=used | hanging,
+                 dof=used & ~hanging, mass=sim.vertex_mass.to_numpy().astype(np.float64),
+                 active=sim.tet_active.to_numpy().astype(bool), strain=run.tet_strain_magnitude(),
+                 surface_y_min=float(np.min(positions[:, 1])), probes=run.probe_displacements())
+
+
+def simulate(path):
+    name = scene_name(path)
+    options = SMOKE.get(name, DEFAULT_SMOKE)
+    scene = load_scene(path)
+    scene = dataclasses.replace(
+        scene, simulation=dataclasses.replace(scene.simulation, frames=options["frames"]),
+        levels=dataclasses.replace(scene.levels, **options.get("levels", {})))
+    start = time.perf_counter()
+    run = Run(scene, os.path.dirname(path), cache_dir=CACHE_DIR, log=lambda *args: None)
+    setup = time.perf_counter() - start
+    rest = snapshot(run, 0.0)
+    frames = []
+    start = time.perf_counter()
+    for _ in range(scene.simulation.frames):
+        dt = run.current_dt()  # the frame's steps are this long or shorter (the last one of a frame)
+        stats = run.advance_frame()
+        frames.append(snapshot(run, max(dt, stats.dt)))
+    return Trajectory(name, scene, run, rest, frames, setup, time.perf_counter() - start)
+
+
+@pytest.fixture(scope="module")
+def trajectories():
+    """name -> Trajectory, simulated on first use (one Taichi session for the module)."""
+    ti.init(arch=ti.cpu, log_level=ti.WARN)
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = simulate(os.path.join(ROOT, "scenes", f"{name}.py"))
+            t = cache[name]
+            print(f"{name}: set-up {t.setup_seconds:.1f} s, {len(t.frames)} frames {t.run_seconds:.1f} s")
+        return cache[name]
+
+    return get
+
+
+# ------------------------------------------------------------------ every scene
+def test_scenes_are_found():
+    names = [scene_name(p) for p in SCENE_FILES]
+    for required in ("cantilever", "anisotropic_block", "anisotropic_block_rotated", "stiff_soft_block",
+                     "rubber_ball"):
+        assert required in names, f"DESIGN.md 7 requires scenes/{required}.py"
+
+
+def det_F(tree, x, active):
+    """(A,) det F = det(Ds) / det(Dm) of the active tets (rest tets are positively oriented)."""
+    tets = tree.tet_vertices[active]
+    def edge_det(p):
+        return np.linalg.det(np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=-1))
+    return edge_det(x[tets]) / edge_det(tree.vertex_rest[tets])
+
+
+@pytest.mark.parametrize("path", SCENE_FILES, ids=scene_name)
+def test_scene_stays_healthy(trajectories, path):
+    t = trajectories(scene_name(path))
+    tree, fixed = t.run.tree, t.run.fixed
+    assert t.frames, "no frame simulated"
+    for k, frame in enumerate(t.frames, start=1):
+        bad = ~np.all(np.isfinite(frame.x[frame.needed]), axis=1)
+        assert not bad.any(), f"frame {k}: {bad.sum()} vertices with non-finite positions"
+        J = det_F(tree, frame.x, frame.active)
+        assert np.all(J > 0), (f"frame {k}: {np.sum(J <= 0)} of {len(J)} active tets inverted "
+                               f"(min det F {J.min():.3g})")
+        held = fixed & frame.needed
+        if fixed.any():
+            assert held.any(), f"frame {k}: no fixed vertex is part of the active set"
+            moved = np.abs(frame.x[held] - tree.vertex_rest[held]).max()
+            assert moved <= FIXED_TOL, f"frame {k}: a fixed vertex moved by {moved:.3g} m"
+        ground = t.scene.simulation.ground_height
+        if ground is not None:
+            lowest = frame.x[frame.needed, 1].min()
+            assert lowest >= ground - GROUND_TOL, f"frame {k}: a vertex sank to y = {lowest:.4g} m below the ground"
+
+
+# ------------------------------------------------------------------ physical checks
+def expected_drop(gravity, damping, t):
+    """(3,) displacement of a free body's centre of mass after t seconds from rest, m:
+    g t^2 / 2, or with mass-proportional damping c: g / c (t - (1 - exp(-c t)) / c)."""
+    g = np.asarray(gravity, dtype=np.float64)
+    if damping == 0:
+        return 0.5 * g * t * t
+    return g / damping * (t - (1.0 - np.exp(-damping * t)) / damping)
+
+
+def frames_before_contact(t):
+    """The frames before any simulated vertex touched the ground (all of them without one)."""
+    ground = t.scene.simulation.ground_height
+    before = []
+    for frame in t.frames:
+        if ground is not None and frame.x[frame.needed, 1].min() <= ground + GROUND_TOL:
+            break
+        before.append(frame)
+    return before
+
+
+def check_free_fall(t, min_frames=3):
+    """Internal forces sum to zero, so before contact the centre of mass falls exactly as a point
+    mass does. Symplectic Euler runs ahead of g t^2 / 2 by g t dt / 2 (x_n = g dt^2 n (n + 1) / 2),
+    so that is the tolerance, plus 1e-4 m for f32 rounding over a few hundred position updates."""
+    simulation = t.scene.simulation
+    assert not t.run.fixed.any(), f"{t.name}: the free-fall check needs a free body"
+    before = frames_before_contact(t)
+    assert len(before) >= min_frames, f"{t.name}: only {len(before)} frames before contact"
+    com0 = t.com(t.rest)
+    g = np.linalg.norm(simulation.gravity)
+    for k, frame in enumerate(before, start=1):
+        got = t.com(frame) - com0
+        want = expected_drop(simulation.gravity, simulation.velocity_damping, frame.time)
+        tol = 0.5 * g * frame.time * frame.dt + 1e-4
+        assert np.abs(got - want).max() <= tol, (
+            f"{t.name} frame {k} (t = {frame.time:.3f} s): centre of mass moved {got} m, "
+            f"free fall predicts {want} m (tolerance {tol:.2g} m)")
+    return before
+
+
+def probe_y(t, probe):
+    """(frames,) y displacement of a probe, m."""
+    return np.array([frame.probes[probe][1] for frame in t.frames])
+
+
+def check_sags_along_gravity(t):
+    """A held body under gravity moves along gravity: its centre of mass descends."""
+    g = np.asarray(t.scene.simulation.gravity, dtype=np.float64)
+    moved = t.com(t.frames[-1]) - t.com(t.rest)
+    assert moved @ g > 0, f"{t.name}: the centre of mass moved {moved} m, not along gravity {g}"
+
+
+def check_cantilever(t):
+    """The tip moves down, and further than the centre of mass: the wall holds the root."""
+    check_sags_along_gravity(t)
+    tip = probe_y(t, "tip")
+    assert np.all(np.diff(tip) < 0) and tip[-1] < -1e-3, f"cantilever tip y displacement per frame {tip} m"
+    com_drop = t.com(t.frames[-1])[1] - t.com(t.rest)[1]
+    assert tip[-1] < com_drop, f"tip moved {tip[-1]:.4f} m but the centre of mass {com_drop:.4f} m"
+
+
+def check_rubber_ball(t):
+    """Free fall until contact, then the ground stops it (never below: checked every frame
+    in test_scene_stays_healthy) and it bounces back up."""
+    before = check_free_fall(t, min_frames=8)  # contact at sqrt(2 x 0.5 m / g) = 0.32 s, frame 10
+    assert len(before) < len(t.frames), "the ball never reached the ground; run more frames"
+    heights = np.array([t.com(frame)[1] for frame in t.frames])
+    lowest = int(np.argmin(heights))
+    assert lowest < len(t.frames) - 1 and heights[-1] - heights[lowest] > 0.01, (
+        f"no rebound: centre of mass heights per frame {np.round(heights, 4)} m")
+    # The visible surface is embedded in the voxels and at rest already reaches below the lowest
+    # voxel vertex (the voxels do not cover the sphere); it may go that far below the ground, no more.
+    overhang = t.rest.x[t.rest.needed, 1].min() - t.rest.surface_y_min
+    ground = t.scene.simulation.ground_height
+    deepest = min(frame.surface_y_min for frame in t.frames)
+    assert deepest >= ground - overhang - 1e-3, (
+        f"the visible surface reached y = {deepest:.4f} m; its rest overhang below the voxels is {overhang:.4f} m")
+
+
+def check_mesh_drop(t):
+    check_free_fall(t, min_frames=len(t.frames))
+
+
+def region_strain(t, frame):
+    """Mean strain magnitude of the active tets per material index, by rest centroid."""
+    tree = t.run.tree
+    centroids = tree.vertex_rest[tree.tet_vertices[frame.active]].mean(axis=1)
+    index = np.asarray(t.scene.material.region(centroids)).astype(int).reshape(-1)
+    strain = frame.strain[frame.active]
+    return np.array([strain[index == k].mean() for k in range(len(t.scene.materials))])
+
+
+def check_stiff_soft_block(t):
+    """The stiff part strains less than the soft part although it holds the larger bending moment.
+    Static beam theory: strain ~ M / E with M ~ (L - x)^2, so 20x stiffer at the wall gives a mean
+    strain ratio of about 0.35 (0.35 after 2 frames, 0.5 after 1 while the wave crosses the soft
+    half). The test asks for < 0.7: the same material throughout would give ~7, swapped ones ~140."""
+    stiffness = [np.linalg.eigvalsh(m.C).max() for m in t.scene.materials]
+    stiff, soft = int(np.argmax(stiffness)), int(np.argmin(stiffness))
+    strain = region_strain(t, t.frames[-1])
+    assert strain[soft] > 0, "the soft part does not strain at all"
+    assert strain[stiff] < 0.7 * strain[soft], (
+        f"mean strain: stiff part {strain[stiff]:.3g}, soft part {strain[soft]:.3g}")
+
+
+def check_anisotropic_block(t):
+    check_sags_along_gravity(t)
+    assert probe_y(t, "tip").min() < -1e-3, "the anisotropic block's tip did not sag"
+
+
+PHYSICS = {
+    "cantilever": check_cantilever,
+    "rubber_ball": check_rubber_ball,
+    "mesh_drop": check_mesh_drop,
+    "stiff_soft_block": check_stiff_soft_block,
+    "anisotropic_block": check_anisotropic_block,
+    "anisotropic_block_rotated": check_anisotropic_block,
+}
+
+
+@pytest.mark.parametrize("path", SCENE_FILES, ids=scene_name)
+def test_scene_physics(trajectories, path):
+    t = trajectories(scene_name(path))
+    check = PHYSICS.get(t.name)
+    if check is None:  # a new scene: the check for its kind until it gets its own
+        check = check_sags_along_gravity if t.run.fixed.any() else check_free_fall
+    check(t)
+
+
+def axial_modulus(material, axis=0):
+    """Young's modulus along ``axis`` (Pa): 1 / S_aa with S = C^-1 the compliance."""
+    return 1.0 / np.linalg.inv(material.C)[axis, axis]
+
+
+def test_rotated_fibres_sag_more(trajectories):
+    """Paper Fig. 3: turning the fibres across the beam makes it bend against its soft direction.
+    Beam theory: static tip sag ~ 1 / E along the beam, 10x here. In 4 frames the stiff beam
+    has already swung back (first bending period ~0.2 s) while the soft one still falls, so the
+    largest sags differ by less than 10x (~2.8x observed); the test asks for 2x."""
+    original, rotated = trajectories("anisotropic_block"), trajectories("anisotropic_block_rotated")
+    E_original, E_rotated = axial_modulus(original.scene.material), axial_modulus(rotated.scene.material)
+    assert E_rotated < 0.5 * E_original, f"beam-axis moduli {E_original:.3g} and {E_rotated:.3g} Pa"
+    sag_original, sag_rotated = -probe_y(original, "tip").min(), -probe_y(rotated, "tip").min()
+    assert sag_original > 0
+    assert sag_rotated > 2.0 * sag_original, (
+        f"largest tip sag: fibres along the beam {sag_original:.4f} m, rotated {sag_rotated:.4f} m")
