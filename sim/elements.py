@@ -17,8 +17,6 @@ mat6 = ti.types.matrix(6, 6, float)
 # Below this singular value the StVK stress is replaced by a stable extrapolation:
 # StVK's resistance to compression peaks at sigma = 1/sqrt(3) and falls to zero at 0.
 SIGMA_MIN = 0.5773502691896258
-# Above this det F the cheap formula is used; below it the SVD path checks for collapse.
-DET_SVD_THRESHOLD = 0.6
 
 
 @ti.func
@@ -49,6 +47,15 @@ def stvk_pk1(F, C):
     return F @ stress_tensor(C @ strain_voigt(green_strain(F)))
 
 
+def takes_svd_path(F):
+    """NumPy mirror of stable_pk1's branch test, for (..., 3, 3) arrays of F (tests, tools)."""
+    import numpy as np
+
+    J = np.linalg.det(F)
+    half_trace = 0.5 * np.einsum("...ij,...ij->...", F, F)
+    return ~((J > 0) & (J * J >= SIGMA_MIN ** 2 * half_trace ** 2))
+
+
 @ti.func
 def stable_pk1(F, C, stiffness):
     """StVK first Piola-Kirchhoff stress that stays restoring under collapse and inversion.
@@ -59,7 +66,12 @@ def stable_pk1(F, C, stiffness):
     (invertible-FEM style; a reflected F gets a negative last singular value).
     """
     P = ti.Matrix.zero(float, 3, 3)
-    if F.determinant() > DET_SVD_THRESHOLD:
+    # Cheap test that no singular value is below SIGMA_MIN: with G = F^T F,
+    # sigma_min^2 = det G / (lambda_mid lambda_max) >= det G / (tr G / 2)^2. When the bound
+    # already clears SIGMA_MIN^2 the plain formula is exact; otherwise the SVD decides.
+    J = F.determinant()
+    half_trace = 0.5 * (F.transpose() @ F).trace()
+    if J > 0.0 and J * J >= SIGMA_MIN * SIGMA_MIN * half_trace * half_trace:
         P = stvk_pk1(F, C)
     else:
         U, sig, V = ti.svd(F)

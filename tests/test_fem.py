@@ -31,7 +31,7 @@ import taichi as ti
 
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
-from sim.elements import DET_SVD_THRESHOLD, SIGMA_MIN
+from sim.elements import SIGMA_MIN, takes_svd_path
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix, voigt_rotation)
 from sim.simulator import Constants, Simulator
@@ -280,7 +280,7 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
     """Objectivity: for a seeded strained state (x, v) with forces f (elastic + viscous),
     the state (R x + t, R v) has forces exactly R f and the same Green strain, for every
     material (anisotropic ones included: C acts on the rotation-invariant Green strain)
-    and for a compressed state on the inversion-safe SVD path (det F < DET_SVD_THRESHOLD)."""
+    and for a compressed state on the inversion-safe SVD path (takes_svd_path)."""
     body, sim = random_tets, random_tets.sim
     tets = np.arange(body.tree.tet_count)
     activate(body, tets)
@@ -289,8 +289,9 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
     for squeeze in (1.0, 0.75):
         x = squeeze * X + 0.05 * rng.standard_normal(X.shape)
         v = 0.1 * rng.standard_normal(X.shape)
-        det = np.linalg.det(deformation_gradients(body.tree, x))
-        assert det.min() > 0 and (squeeze == 1.0 or det.max() < DET_SVD_THRESHOLD)
+        F = deformation_gradients(body.tree, x)
+        det = np.linalg.det(F)
+        assert det.min() > 0 and (squeeze == 1.0 or takes_svd_path(F).all())
         f = forces_at(sim, x, v)
         strain = sim.tet_strain.to_numpy()
         scale = np.abs(f).max()
@@ -310,7 +311,7 @@ def deformed_state(body, tets, kind, rng):
     """Seeded positions of the tets' vertices.
 
     "moderate": X + 0.05 N(0, 1) per coordinate (edges 0.67-1.43 m), det F > 0.7: the plain StVK path.
-    "compressed": 0.8 R X plus 0.01 noise: det F ~ 0.51 < DET_SVD_THRESHOLD, so the SVD
+    "compressed": 0.8 R X plus 0.01 noise: det F ~ 0.51, on the SVD branch (takes_svd_path), so the SVD
     path runs, but every singular value stays above SIGMA_MIN, where it must equal StVK.
     """
     X = body.tree.vertex_rest
@@ -325,7 +326,7 @@ def deformed_state(body, tets, kind, rng):
     if kind == "moderate":
         assert det.min() > 0.7, det
     else:
-        assert det.max() < DET_SVD_THRESHOLD and sig.min() > SIGMA_MIN + 0.1, (det, sig)
+        assert takes_svd_path(F).all() and sig.min() > SIGMA_MIN + 0.1, (det, sig)
     return x
 
 
