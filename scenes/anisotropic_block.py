@@ -6,7 +6,7 @@ from sim.scene import Box, Levels, Render, Scene, Simulation
 
 # Fibres along x: ten times stiffer along the beam than across it.
 FIBRE = orthotropic(Ex=4.0e6, Ey=4.0e5, Ez=4.0e5, nu_xy=0.3, nu_yz=0.3, nu_xz=0.3,
-                    G_yz=1.5e5, G_xz=4.0e5, G_xy=4.0e5, density=1000.0, damping_time=0.004,
+                    G_yz=1.5e5, G_xz=4.0e5, G_xy=4.0e5, density=1000.0, damping_time=5e-5,
                     name="fibres along x")
 
 SCENE = Scene(

@@ -54,7 +54,8 @@ def stable_dt_per_level(tree, C, D, density):
     tau = np.linalg.eigvalsh(0.5 * (D + np.swapaxes(D, 1, 2))).max(axis=1) / stiffness
     z = c * np.maximum(tau, 0.0) / h
     dt = h / c * (np.sqrt(1.0 + z * z) - z)
-    return np.array([dt[tree.tet_level == level].min() for level in range(tree.level_count)])
+    per_level = lambda a: np.array([a[tree.tet_level == level].min() for level in range(tree.level_count)])  # noqa: E731
+    return per_level(dt), per_level(h / c)
 
 
 DEFAULT_CACHE_DIR = os.path.join(".cache", "precompute")
@@ -62,6 +63,11 @@ DEFAULT_CACHE_DIR = os.path.join(".cache", "precompute")
 
 # Frames in a row with many inverted tets before the run is declared lost.
 INVERTED_FRAMES = 10
+# A tet whose vertices move relative to each other faster than this many elastic wave
+# speeds is exploding. Absolute speed is no test (a falling or thrown body may outrun the
+# wave speed), and violent but stable impacts reach about 2x (a rubber ball hitting the
+# ground at Mach 1); an explicit instability grows by orders of magnitude per step.
+DEFORMATION_SPEED_FACTOR = 4.0
 
 
 class BlowUp(RuntimeError):
@@ -88,7 +94,10 @@ class Run:
         tree, pre = self.tree, self.precompute
         fixed = fixed_mask(scene, tree.vertex_rest)
         self.constants = Constants.from_per_tet(pre.tet_C, pre.tet_D, pre.strain_lower, pre.strain_upper)
-        self.level_dt_limit = stable_dt_per_level(tree, pre.tet_C, pre.tet_D, materials.tet_density)
+        self.level_dt_limit, elastic_limit = stable_dt_per_level(tree, pre.tet_C, pre.tet_D, materials.tet_density)
+        if self.level_dt_limit[-1] < 0.5 * elastic_limit[-1]:
+            log(f"note: viscosity cuts the stable time step {elastic_limit[-1] / self.level_dt_limit[-1]:.0f}x "
+                f"(to {self.level_dt_limit[-1]:.2g} s); lower the material's viscosity for faster runs")
         self.finest_allowed = levels.finest if levels.mode == "uniform" else (
             levels.max_level if levels.max_level is not None else levels.finest)
         self.uniform_level = levels.uniform_level if levels.uniform_level is not None else levels.finest
@@ -192,19 +201,22 @@ class Run:
     def check_health(self, stats):
         """Raise BlowUp with a one-line diagnosis when the run has diverged.
 
-        Diverged means: a non-finite position; a vertex faster than the material's
-        largest elastic wave speed (no motion of an elastic body here is supersonic,
-        an explicit instability is); or a tenth of the active tets inverted for
-        INVERTED_FRAMES frames in a row (the inversion treatment could not recover).
+        Diverged means: a non-finite position or velocity; the vertices of an active tet
+        moving relative to each other (rigid translation removed) faster than
+        DEFORMATION_SPEED_FACTOR x the material's largest elastic wave speed (an
+        explicit instability; a fast fall or a hard impact is not); or a tenth of the
+        active tets inverted for INVERTED_FRAMES frames in a row (the inversion
+        treatment could not recover).
         """
         x = self.sim.x.to_numpy()
         v = self.sim.v.to_numpy()
         used = self.sim.vertex_used.to_numpy().astype(bool)
         problem = None
         if not np.all(np.isfinite(x[used])) or not np.all(np.isfinite(v[used])):
-            problem = "non-finite positions"
-        elif np.sqrt(np.max(np.sum(v[used] ** 2, axis=1), initial=0.0)) > self.wave_speed:
-            problem = f"a vertex moves faster than the elastic wave speed {self.wave_speed:.3g} m/s"
+            problem = "non-finite positions or velocities"
+        elif (speed := self.deformation_speed(v)) > DEFORMATION_SPEED_FACTOR * self.wave_speed:
+            problem = (f"the vertices of a tet move apart at {speed:.3g} m/s, over {DEFORMATION_SPEED_FACTOR:g}x "
+                       f"the elastic wave speed {self.wave_speed:.3g} m/s")
         else:
             inverted = self.inverted_fraction(x)
             self.inverted_frames = self.inverted_frames + 1 if inverted > 0.1 else 0
@@ -217,6 +229,14 @@ class Run:
                 f"dt {stats.dt:.3g} s, stable limit {self.level_dt_limit[level]:.3g} s); likely cause: dt over the "
                 f"stable limit or an unbounded load; lower Simulation.dt or dt_safety, soften the load, "
                 f"or add viscosity")
+
+    def deformation_speed(self, v=None):
+        """Largest speed of an active tet's vertex relative to the mean velocity of its four, m/s."""
+        v = self.sim.v.to_numpy() if v is None else v
+        active = np.flatnonzero(self.sim.tet_active.to_numpy())
+        corners = v[self.tree.tet_vertices[active]]
+        relative = corners - corners.mean(axis=1, keepdims=True)
+        return float(np.sqrt(np.max(np.sum(relative ** 2, axis=2), initial=0.0)))
 
     def inverted_fraction(self, x=None):
         """Fraction of the active tets with det F <= 0."""
