@@ -7,9 +7,8 @@ fixed vertices at rest. Then each scene gets a physical check keyed by its name;
 scene without one still gets the check for its kind (free fall for a free body, a sag
 along gravity for a held one), so adding a file to scenes/ is enough to have it tested.
 
-Runs are short: a few frames, and for the two anisotropic blocks ``Levels.max_level=1``
-(level 2 would need ~4x smaller steps there; the comparison does not need it).
-Levels.count is never changed, so the precomputed constants are the ones main.py caches.
+Runs are short (a few frames, see SMOKE; about a minute for all six scenes on two cores) and
+use the scenes' own levels, so the precomputed constants are the ones main.py caches.
 """
 import dataclasses
 import glob
@@ -31,8 +30,8 @@ CACHE_DIR = os.path.join(ROOT, ".cache", "precompute")
 SMOKE = {
     "cantilever": dict(frames=2),     # refines near the wall from frame 1: steps of 0.12 ms
     "stiff_soft_block": dict(frames=2),
-    "anisotropic_block": dict(frames=4, levels=dict(max_level=1)),
-    "anisotropic_block_rotated": dict(frames=4, levels=dict(max_level=1)),
+    "anisotropic_block": dict(frames=6),
+    "anisotropic_block_rotated": dict(frames=6),
     "rubber_ball": dict(frames=12),   # first contact in frame 10 (0.5 m drop), rebound by frame 12
     "mesh_drop": dict(frames=4),      # still falling: contact comes in frame 7
 }
@@ -300,9 +299,10 @@ def axial_modulus(material, axis=0):
 
 def test_rotated_fibres_sag_more(trajectories):
     """Paper Fig. 3: turning the fibres across the beam makes it bend against its soft direction.
-    Beam theory: static tip sag ~ 1 / E along the beam, 10x here. In 4 frames the stiff beam
-    has already swung back (first bending period ~0.2 s) while the soft one still falls, so the
-    largest sags differ by less than 10x (~2.8x observed); the test asks for 2x."""
+    Beam theory: static tip sag ~ 1 / E along the beam, 10x here. In 6 frames the stiff beam
+    has already swung back (its largest sag is at frame 4, first bending period ~0.25 s) while
+    the soft one still falls, so the largest sags differ by less than 10x (~4x observed); the
+    test asks for 2x."""
     original, rotated = trajectories("anisotropic_block"), trajectories("anisotropic_block_rotated")
     E_original, E_rotated = axial_modulus(original.scene.material), axial_modulus(rotated.scene.material)
     assert E_rotated < 0.5 * E_original, f"beam-axis moduli {E_original:.3g} and {E_rotated:.3g} Pa"
