@@ -10,10 +10,10 @@ SCENE = Scene(
     name="mesh_drop",
     description="a surface mesh file voxelized and dropped on the ground (default: a torus)",
     geometry=MeshFile(path="assets/torus.obj", pitch=0.07, scale=1.0, offset=(0.0, 0.55, 0.0)),
-    material=isotropic(E=2.0e5, nu=0.35, density=1000.0, shear_viscosity=3.0, name="jelly"),
-    simulation=Simulation(frames=60, ground_height=0.0, ground_friction=0.4),
+    material=isotropic(E=1.0e5, nu=0.35, density=1000.0, shear_viscosity=1.5, name="jelly"),
+    simulation=Simulation(frames=45, ground_height=0.0, ground_friction=0.4),
     levels=Levels(count=3),
-    render=Render(camera_position=(0.0, 0.9, 1.8), camera_lookat=(0.0, 0.3, 0.0)),
+    render=Render(camera_position=(0.0, 0.8, 1.4), camera_lookat=(0.0, 0.25, 0.0)),
 )
 
 if __name__ == "__main__":

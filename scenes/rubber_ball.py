@@ -14,7 +14,7 @@ SCENE = Scene(
     material=isotropic(E=3.0e5, nu=0.4, density=1100.0, shear_viscosity=4.0, name="rubber"),
     simulation=Simulation(frames=60, ground_height=0.0, ground_friction=0.3),
     levels=Levels(count=3),
-    render=Render(camera_position=(0.0, 0.55, 2.0), camera_lookat=(0.0, 0.35, 0.0)),
+    render=Render(camera_position=(0.0, 0.5, 1.4), camera_lookat=(0.0, 0.3, 0.0)),
     probes={"bottom": lambda X: X[:, 1] <= X[:, 1].min() + 1e-9},
 )
 

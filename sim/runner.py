@@ -58,7 +58,8 @@ def stable_dt_per_level(tree, C, D, density):
     return per_level(dt), per_level(h / c)
 
 
-DEFAULT_CACHE_DIR = os.path.join(".cache", "precompute")
+# In the project folder, whatever the working directory.
+DEFAULT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "precompute")
 
 
 # Frames in a row with many inverted tets before the run is declared lost.
@@ -75,9 +76,13 @@ class BlowUp(RuntimeError):
 
 
 def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
-    """Tree, materials and precomputed coarse constants of a scene (no Taichi needed)."""
+    """Tree, materials and precomputed coarse constants of a scene (no Taichi needed).
+
+    The cheap checks of the scene (fixed set, materials) run before the precompute.
+    """
     tree = build_tree(scene, scene_dir)
     materials = body_materials(scene, tree)
+    fixed_mask(scene, tree.vertex_rest)
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,
                             samples=scene.levels.precompute_samples, cache_dir=cache_dir, log=log)
     return tree, materials, pre
