@@ -108,8 +108,14 @@ def estimate_tet_count(level0_tet_count, levels):
 
 def validate_tet_mesh(vertices, tets, name="mesh"):
     """Check user arrays; raise MeshError naming what is wrong."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    tets = np.asarray(tets)
+    try:  # ragged lists and strings make numpy raise before any shape can be checked
+        vertices = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise MeshError(f"{name}: vertices must be an (N, 3) array of numbers ({error})") from None
+    try:
+        tets = np.asarray(tets)
+    except (TypeError, ValueError) as error:
+        raise MeshError(f"{name}: tets must be a (T, 4) integer array ({error})") from None
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 4:
         raise MeshError(f"{name}: vertices must be an (N >= 4, 3) array, got shape {vertices.shape}")
     if not np.all(np.isfinite(vertices)):

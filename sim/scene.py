@@ -6,6 +6,7 @@ Coordinates: y is up, gravity points along -y by default.
 """
 import difflib
 import inspect
+import math
 import re
 from dataclasses import dataclass, field, fields
 from typing import Callable
@@ -20,8 +21,20 @@ class SceneError(ValueError):
 
 
 def _require(condition, field_name, message):
-    if not condition:
-        raise SceneError(f"{field_name}: {message}")
+    """Raise SceneError(field_name: message) unless ``condition()`` holds. It is a callable so
+    that a value of the wrong type (a string, None, a number where a tuple belongs) fails the
+    check with this message instead of escaping as a TypeError from the comparison."""
+    wrong_type = False
+    try:
+        holds = bool(condition())
+    except (TypeError, ValueError, OverflowError):
+        holds, wrong_type = False, True
+    if wrong_type or not holds:
+        raise SceneError(f"{field_name}: {message}" + (" (a value of the wrong type)" if wrong_type else ""))
+
+
+def _finite_vector(value, n=3):
+    return len(value) == n and all(np.isfinite(float(v)) for v in value)
 
 
 # ---------------------------------------------------------------- geometry
@@ -39,11 +52,12 @@ class Box:
     cube_split: str = "kuhn"
 
     def __post_init__(self):
-        _require(len(self.cells) == 3 and all(int(c) == c and c >= 1 for c in self.cells),
+        _require(lambda: len(self.cells) == 3 and all(int(c) == c and c >= 1 for c in self.cells),
                  "Box.cells", f"three positive integers expected, got {self.cells}")
-        _require(len(self.size) == 3 and all(s > 0 for s in self.size),
+        _require(lambda: _finite_vector(self.size) and all(s > 0 for s in self.size),
                  "Box.size", f"three positive lengths (m) expected, got {self.size}")
-        _require(self.cube_split in ("kuhn", "five"), "Box.cube_split",
+        _require(lambda: _finite_vector(self.origin), "Box.origin", f"three finite coordinates (m) expected, got {self.origin}")
+        _require(lambda: self.cube_split in ("kuhn", "five"), "Box.cube_split",
                  f"'kuhn' or 'five' expected, got {self.cube_split!r}")
 
 
@@ -59,9 +73,13 @@ class Sphere:
     subdivisions: int = 3
 
     def __post_init__(self):
-        _require(self.radius > 0, "Sphere.radius", f"must be positive (m), got {self.radius}")
-        _require(0 < self.pitch <= self.radius, "Sphere.pitch",
+        _require(lambda: self.radius > 0, "Sphere.radius", f"must be positive (m), got {self.radius}")
+        _require(lambda: 0 < self.pitch <= self.radius, "Sphere.pitch",
                  f"must lie in (0, radius] (m), got {self.pitch}")
+        _require(lambda: np.isfinite(self.radius), "Sphere.radius", f"must be finite (m), got {self.radius}")
+        _require(lambda: _finite_vector(self.center), "Sphere.center", f"three finite coordinates (m) expected, got {self.center}")
+        _require(lambda: int(self.subdivisions) == self.subdivisions and 0 <= self.subdivisions <= 6,
+                 "Sphere.subdivisions", f"an integer in 0..6 expected, got {self.subdivisions}")
 
 
 @dataclass(frozen=True)
@@ -77,9 +95,9 @@ class MeshFile:
     offset: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
-        _require(bool(self.path), "MeshFile.path", "a mesh file path is required")
-        _require(self.pitch > 0, "MeshFile.pitch", f"must be positive (m), got {self.pitch}")
-        _require(self.scale > 0, "MeshFile.scale", f"must be positive, got {self.scale}")
+        _require(lambda: bool(self.path), "MeshFile.path", "a mesh file path is required")
+        _require(lambda: self.pitch > 0, "MeshFile.pitch", f"must be positive (m), got {self.pitch}")
+        _require(lambda: self.scale > 0, "MeshFile.scale", f"must be positive, got {self.scale}")
 
 
 @dataclass(frozen=True)
@@ -87,6 +105,10 @@ class TetMesh:
     """Any tetrahedral mesh given as arrays: vertices (N, 3) in m, tets (T, 4) vertex indices."""
     vertices: np.ndarray = None
     tets: np.ndarray = None
+
+    def __post_init__(self):  # shapes only; hierarchy.tree.validate_tet_mesh checks the rest when it is built
+        _require(lambda: np.ndim(self.vertices) == 2 and np.ndim(self.tets) == 2, "TetMesh",
+                 "vertices (N, 3) and tets (T, 4) arrays expected")
 
 
 # ---------------------------------------------------------------- materials
@@ -100,9 +122,9 @@ class Regions:
     region: Callable = None
 
     def __post_init__(self):
-        _require(len(self.materials) >= 1 and all(isinstance(m, Material) for m in self.materials),
+        _require(lambda: len(self.materials) >= 1 and all(isinstance(m, Material) for m in self.materials),
                  "Regions.materials", "a non-empty tuple of Material expected")
-        _require(callable(self.region), "Regions.region", "a function of positions expected")
+        _require(lambda: callable(self.region), "Regions.region", "a function of positions expected")
 
 
 def regions(materials, region):
@@ -136,16 +158,23 @@ class Simulation:
     initial_velocity: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
-        _require(int(self.frames) == self.frames and self.frames >= 1, "Simulation.frames",
+        _require(lambda: int(self.frames) == self.frames and self.frames >= 1, "Simulation.frames",
                  f"a positive integer expected, got {self.frames}")
-        _require(self.frame_time > 0, "Simulation.frame_time", f"must be positive (s), got {self.frame_time}")
-        _require(self.dt is None or self.dt > 0, "Simulation.dt", f"must be positive (s) or None, got {self.dt}")
-        _require(0 < self.dt_safety <= 1, "Simulation.dt_safety", f"must lie in (0, 1], got {self.dt_safety}")
-        _require(len(self.gravity) == 3, "Simulation.gravity", "three components (m/s^2) expected")
-        _require(self.velocity_damping >= 0, "Simulation.velocity_damping", "must be non-negative (1/s)")
-        _require(self.fixed is None or callable(self.fixed), "Simulation.fixed",
+        _require(lambda: 0 < self.frame_time < np.inf, "Simulation.frame_time",
+                 f"must be positive and finite (s), got {self.frame_time}")
+        _require(lambda: self.dt is None or 0 < self.dt < np.inf, "Simulation.dt",
+                 f"must be positive (s) or None, got {self.dt}")
+        _require(lambda: 0 < self.dt_safety <= 1, "Simulation.dt_safety", f"must lie in (0, 1], got {self.dt_safety}")
+        _require(lambda: _finite_vector(self.gravity), "Simulation.gravity",
+                 f"three finite components (m/s^2) expected, got {self.gravity}")
+        _require(lambda: _finite_vector(self.initial_velocity), "Simulation.initial_velocity",
+                 f"three finite components (m/s) expected, got {self.initial_velocity}")
+        _require(lambda: self.ground_height is None or np.isfinite(self.ground_height), "Simulation.ground_height",
+                 f"a finite height (m) or None expected, got {self.ground_height}")
+        _require(lambda: self.velocity_damping >= 0, "Simulation.velocity_damping", "must be non-negative (1/s)")
+        _require(lambda: self.fixed is None or callable(self.fixed), "Simulation.fixed",
                  "a function of rest positions or None expected")
-        _require(0 <= self.ground_friction <= 1, "Simulation.ground_friction", "must lie in [0, 1]")
+        _require(lambda: 0 <= self.ground_friction <= 1, "Simulation.ground_friction", "must lie in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -180,23 +209,27 @@ class Levels:
     switch_interval: int = 4
 
     def __post_init__(self):
-        _require(int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
+        _require(lambda: int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
                  f"an integer in 1..8 expected, got {self.count}")
-        _require(self.mode in ("adaptive", "uniform"), "Levels.mode",
+        _require(lambda: self.mode in ("adaptive", "uniform"), "Levels.mode",
                  f"'adaptive' or 'uniform' expected, got {self.mode!r}")
         for name in ("uniform_level", "max_level"):
             value = getattr(self, name)
-            _require(value is None or 0 <= value < self.count, f"Levels.{name}",
+            _require(lambda: value is None or 0 <= value < self.count, f"Levels.{name}",
                      f"must lie in 0..{self.count - 1} or be None, got {value}")
-        _require(0 <= self.start_level < self.count, "Levels.start_level",
+        _require(lambda: 0 <= self.start_level < self.count, "Levels.start_level",
                  f"must lie in 0..{self.count - 1}, got {self.start_level}")
-        _require(0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")
-        _require(self.coarsen_tol > 0, "Levels.coarsen_tol", f"must be positive, got {self.coarsen_tol}")
-        _require(0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
-        _require(int(self.switch_interval) == self.switch_interval and self.switch_interval >= 1,
+        _require(lambda: 0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")
+        _require(lambda: self.coarsen_tol > 0, "Levels.coarsen_tol", f"must be positive, got {self.coarsen_tol}")
+        _require(lambda: 0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
+        _require(lambda: int(self.switch_interval) == self.switch_interval and self.switch_interval >= 1,
                  "Levels.switch_interval", f"a positive integer expected, got {self.switch_interval}")
-        _require(self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",
+        _require(lambda: self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",
                  f"must be positive or None, got {self.recovery_tol}")
+        _require(lambda: self.recovery_floor >= 0, "Levels.recovery_floor",
+                 f"must be non-negative, got {self.recovery_floor}")
+        _require(lambda: int(self.precompute_samples) == self.precompute_samples and self.precompute_samples >= 2,
+                 "Levels.precompute_samples", f"an integer >= 2 expected, got {self.precompute_samples}")
 
     @property
     def finest(self):
@@ -216,11 +249,11 @@ class Render:
     wall_x: float | None = None
 
     def __post_init__(self):
-        _require(len(self.resolution) == 2 and all(int(r) == r and 16 <= r <= 8192 for r in self.resolution),
+        _require(lambda: len(self.resolution) == 2 and all(int(r) == r and 16 <= r <= 8192 for r in self.resolution),
                  "Render.resolution", f"(width, height) in 16..8192 px expected, got {self.resolution}")
-        _require(self.color_by in ("level", "strain", "material"), "Render.color_by",
+        _require(lambda: self.color_by in ("level", "strain", "material"), "Render.color_by",
                  f"'level', 'strain' or 'material' expected, got {self.color_by!r}")
-        _require(1 <= self.fov <= 170, "Render.fov", f"must lie in [1, 170] degrees, got {self.fov}")
+        _require(lambda: 1 <= self.fov <= 170, "Render.fov", f"must lie in [1, 170] degrees, got {self.fov}")
 
 
 @dataclass(frozen=True)
@@ -242,15 +275,25 @@ class Scene:
     probes: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        _require(bool(re.fullmatch(r"[A-Za-z0-9_\-]+", str(self.name))), "Scene.name",
+        _require(lambda: bool(re.fullmatch(r"[A-Za-z0-9_\-]+", str(self.name))), "Scene.name",
                  f"letters, digits, '_' or '-' expected, got {self.name!r}")
-        _require(isinstance(self.geometry, (Box, Sphere, MeshFile, TetMesh)), "Scene.geometry",
+        _require(lambda: isinstance(self.geometry, (Box, Sphere, MeshFile, TetMesh)), "Scene.geometry",
                  f"Box, Sphere, MeshFile or TetMesh expected, got {type(self.geometry).__name__}")
-        _require(isinstance(self.material, (Material, Regions)), "Scene.material",
+        _require(lambda: isinstance(self.material, (Material, Regions)), "Scene.material",
                  f"a Material (isotropic(...), orthotropic(...), ...) or regions(...) expected, "
                  f"got {type(self.material).__name__}")
+        for m in self.materials:
+            _require(lambda: np.isfinite(m.density) and np.all(np.isfinite(m.C)) and np.all(np.isfinite(m.D)),
+                     "Scene.material", f"material {m.name!r}: density, C and D must be finite")
+        if isinstance(self.geometry, Box):  # refuse before box_mesh builds a level 0 that cannot fit
+            from sim.body import MEMORY_LIMIT_BYTES, estimate_memory  # here: sim.body imports this module
+            tets = (6 if self.geometry.cube_split == "kuhn" else 5) * math.prod(int(c) for c in self.geometry.cells)
+            need = estimate_memory(tets, 1)  # too many levels of a level 0 that fits: build_tree says so
+            _require(lambda: need <= MEMORY_LIMIT_BYTES, "Box.cells",
+                     f"{tuple(self.geometry.cells)} cubes make {tets:,} level-0 tets, about {need / 2 ** 30:.1f} GiB "
+                     f"(limit {MEMORY_LIMIT_BYTES / 2 ** 30:.0f} GiB); use fewer cells")
         for probe, predicate in self.probes.items():
-            _require(callable(predicate), f"Scene.probes[{probe!r}]", "a function of rest positions expected")
+            _require(lambda: callable(predicate), f"Scene.probes[{probe!r}]", "a function of rest positions expected")
 
     @property
     def materials(self):
@@ -302,7 +345,7 @@ def fixed_mask(scene, rest_positions):
     if predicate is None:
         return np.zeros(len(rest_positions), dtype=bool)
     mask = np.asarray(predicate(rest_positions), dtype=bool).reshape(-1)
-    _require(mask.shape == (len(rest_positions),), "Simulation.fixed",
+    _require(lambda: mask.shape == (len(rest_positions),), "Simulation.fixed",
              f"must return one bool per vertex, got shape {mask.shape}")
-    _require(mask.any(), "Simulation.fixed", "selects no vertex (check the predicate against the geometry)")
+    _require(lambda: mask.any(), "Simulation.fixed", "selects no vertex (check the predicate against the geometry)")
     return mask
