@@ -13,8 +13,18 @@ class MaterialError(ValueError):
     """Material constants that are not physical; the message names the field."""
 
 
+def _numbers(**values):
+    """Raise MaterialError unless every value is a finite real number."""
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise MaterialError(f"{name} must be a number, got {value!r}")
+        if not np.isfinite(value):
+            raise MaterialError(f"{name} must be finite, got {value}")
+
+
 def isotropic_stiffness(E, nu):
     """6x6 Voigt stiffness of an isotropic material. E: Young's modulus, Pa; nu in (-1, 0.5)."""
+    _numbers(E=E, nu=nu)
     if not E > 0:
         raise MaterialError(f"E must be positive (Pa), got {E}")
     if not -1.0 < nu < 0.5:
@@ -34,6 +44,7 @@ def orthotropic_stiffness(Ex, Ey, Ez, nu_xy, nu_yz, nu_xz, G_yz, G_xz, G_xy):
     Moduli in Pa; nu_ij is the contraction along j under a pull along i
     (so nu_yx = nu_xy Ey / Ex). Raises MaterialError when not positive definite.
     """
+    _numbers(Ex=Ex, Ey=Ey, Ez=Ez, nu_xy=nu_xy, nu_yz=nu_yz, nu_xz=nu_xz, G_yz=G_yz, G_xz=G_xz, G_xy=G_xy)
     for name, value in dict(Ex=Ex, Ey=Ey, Ez=Ez, G_yz=G_yz, G_xz=G_xz, G_xy=G_xy).items():
         if not value > 0:
             raise MaterialError(f"{name} must be positive (Pa), got {value}")
@@ -86,6 +97,7 @@ def rotation_matrix(axis, angle_degrees):
 
 def isotropic_viscosity(shear_viscosity, bulk_viscosity=0.0):
     """6x6 Voigt viscosity D (Pa s) with S_v = D dE/dt, same form as an isotropic C."""
+    _numbers(shear_viscosity=shear_viscosity, bulk_viscosity=bulk_viscosity)
     if shear_viscosity < 0 or bulk_viscosity < 0:
         raise MaterialError("viscosities must be non-negative (Pa s)")
     D = np.zeros((6, 6))
@@ -137,6 +149,7 @@ class Material:
 
 def _default_viscosity(C, damping_time):
     """Stiffness-proportional damping D = damping_time * C (s * Pa = Pa s)."""
+    _numbers(damping_time=damping_time)
     if damping_time < 0:
         raise MaterialError(f"damping_time must be non-negative (s), got {damping_time}")
     return damping_time * np.asarray(C)
@@ -145,6 +158,7 @@ def _default_viscosity(C, damping_time):
 def isotropic(E, nu, density, shear_viscosity=0.0, bulk_viscosity=0.0, name="isotropic"):
     """Isotropic material. E: Pa; nu in (-1, 0.5); density: kg/m^3;
     shear_viscosity, bulk_viscosity: Pa s, the isotropic viscous stress (0 = purely elastic)."""
+    _numbers(density=density)
     return Material(isotropic_stiffness(E, nu), float(density),
                     isotropic_viscosity(shear_viscosity, bulk_viscosity), name)
 
@@ -153,17 +167,20 @@ def orthotropic(Ex, Ey, Ez, nu_xy, nu_yz, nu_xz, G_yz, G_xz, G_xy, density, damp
                 name="orthotropic"):
     """Orthotropic material in its own frame (see orthotropic_stiffness)."""
     C = orthotropic_stiffness(Ex, Ey, Ez, nu_xy, nu_yz, nu_xz, G_yz, G_xz, G_xy)
+    _numbers(density=density)
     return Material(C, float(density), _default_viscosity(C, damping_time), name)
 
 
 def anisotropic(C, density, damping_time=0.0, name="anisotropic"):
     """Any symmetric positive-definite 6x6 Voigt stiffness (Pa)."""
     C = check_stiffness(C, f"material {name!r} C")
+    _numbers(density=density)
     return Material(C, float(density), _default_viscosity(C, damping_time), name)
 
 
 def rotated(material, axis, angle_degrees):
     """The same material with its frame rotated about ``axis`` by ``angle_degrees``."""
+    _numbers(angle_degrees=angle_degrees)
     R = rotation_matrix(axis, angle_degrees)
     return Material(rotate_stiffness(material.C, R), material.density, rotate_stiffness(material.D, R),
                     f"{material.name} rotated {angle_degrees:g} deg about {axis}")

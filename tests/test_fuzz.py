@@ -462,10 +462,8 @@ MATERIAL_MISTAKES = {
 }
 
 
-@pytest.mark.xfail(strict=True, reason="sim/materials.py lets TypeError (wrong types) and LinAlgError (NaN or "
-                   "infinite viscosity) escape its constructors; main.load_scene still turns them into one line "
-                   "naming the scene file and line, so only API callers see them. Remove this mark once fixed.")
 def test_material_constructors_fail_cleanly():
+    """Wrong types and non-finite numbers get a MaterialError naming the argument."""
     escaped = []
     for name, make in MATERIAL_MISTAKES.items():
         outcome, message, _ = classify(make)
