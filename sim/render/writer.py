@@ -1,6 +1,9 @@
 """Numbered PNG frames written atomically, then one video of them."""
+import contextlib
 import os
 import re
+import signal
+import threading
 from pathlib import Path
 
 import imageio.v2 as imageio_v2
@@ -14,6 +17,23 @@ _TEMP_PREFIX = ".partial-"  # temp files: same folder (so os.replace is atomic),
 def _write_png(path, image):
     """Encode ``image`` as PNG into ``path`` (the seam tests replace to simulate a failing encoder)."""
     iio.imwrite(path, image, extension=".png")
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Hold a Ctrl+C (SIGINT) until the block ends, then raise it: a file write is never
+    cut in the middle of a library's own bookkeeping (which can print stray tracebacks)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt
 
 
 def _as_uint8_image(image):
@@ -60,13 +80,14 @@ class FrameWriter:
         image = _as_uint8_image(image)
         path = self.out_dir / f"frame_{len(self.frame_paths):05d}.png"
         temp = self.out_dir / f"{_TEMP_PREFIX}{path.name}"
-        try:
-            _write_png(temp, image)
-            os.replace(temp, path)
-        except BaseException:  # KeyboardInterrupt included: never leave a partial file behind
-            temp.unlink(missing_ok=True)
-            raise
-        self.frame_paths.append(path)
+        with interrupts_deferred():
+            try:
+                _write_png(temp, image)
+                os.replace(temp, path)
+            except BaseException:  # never leave a partial file behind
+                temp.unlink(missing_ok=True)
+                raise
+            self.frame_paths.append(path)
         return path
 
     def finish(self):
