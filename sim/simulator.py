@@ -13,7 +13,7 @@ import numpy as np
 import taichi as ti
 
 from sim.elements import (deformation_gradient, green_strain, stable_pk1, strain_voigt,
-                          vec6, viscous_pk2)
+                          viscous_pk2)
 
 
 @dataclass
@@ -101,7 +101,10 @@ class Simulator:
         self.tet_switch = ti.field(ti.i32, T)                    # 1 refine, 2 coarsen into this tet
         self.vertex_used = ti.field(ti.i32, N)                   # a vertex of some active tet
         self.vertex_hanging = ti.field(ti.i32, N)                # constrained to its parent edge (DESIGN 6.2)
-        self.active_list = ti.field(ti.i32, T)
+        self.active_list = ti.field(ti.i32, T)                   # active tets in index order
+        self.corner_force = ti.Vector.field(3, float, (T, 4))    # force on corner j of active slot k, N
+        self.vertex_corner_start = ti.field(ti.i32, N + 1)       # CSR: the (slot, corner) pairs of each vertex
+        self.vertex_corners = ti.field(ti.i32, 4 * T)            # entries 4 k + j
         self.needed_list = ti.field(ti.i32, N)                   # used or hanging vertices
         self.free_list = ti.field(ti.i32, N)                     # degrees of freedom that move
         self.hanging_list = ti.field(ti.i32, N)                  # by level: level L from level_vertex_start[L]
@@ -163,6 +166,7 @@ class Simulator:
     def rebuild(self):
         """Active list, used/hanging vertices, vertex lists and lumped masses (DESIGN 6.1, 6.2)."""
         self._list_active_and_used()
+        self._list_vertex_corners()
         self._mark_covered()
         self._mark_hanging()
         self._hanging_endpoints()
@@ -173,6 +177,8 @@ class Simulator:
 
     @ti.kernel
     def _list_active_and_used(self):
+        # Serial on purpose: the active list in index order makes every later sum
+        # (forces, masses) run in the same order, so runs repeat bitwise.
         for i in self.vertex_used:
             self.vertex_used[i] = 0
             self.vertex_hanging[i] = 0
@@ -181,14 +187,41 @@ class Simulator:
             self.level_active_count[L] = 0
         self.counts[0] = 0
         self.counts[3] = 0
-        for t in self.tet_active:
+        ti.loop_config(serialize=True)
+        for t in range(self.tet_active.shape[0]):
             if self.tet_active[t]:
-                k = ti.atomic_add(self.counts[0], 1)
+                k = self.counts[0]
+                self.counts[0] = k + 1
                 self.active_list[k] = t
-                ti.atomic_add(self.level_active_count[self.tet_level[t]], 1)
-                ti.atomic_max(self.counts[3], self.tet_level[t])
+                self.level_active_count[self.tet_level[t]] += 1
+                self.counts[3] = ti.max(self.counts[3], self.tet_level[t])
                 for j in ti.static(range(4)):
                     self.vertex_used[self.tet_vertices[t][j]] = 1
+
+    @ti.kernel
+    def _list_vertex_corners(self):
+        """For every vertex, the corners of active tets that sit on it (a CSR list), so
+        forces, masses and nodal strains are gathered per vertex without float atomics."""
+        n = self.vertex_used.shape[0]
+        for i in range(n + 1):
+            self.vertex_corner_start[i] = 0
+        for k in range(self.counts[0]):
+            for j in ti.static(range(4)):
+                ti.atomic_add(self.vertex_corner_start[self.tet_vertices[self.active_list[k]][j] + 1], 1)
+        ti.loop_config(serialize=True)
+        for i in range(n):  # prefix sum
+            self.vertex_corner_start[i + 1] += self.vertex_corner_start[i]
+        ti.loop_config(serialize=True)
+        for k in range(self.counts[0]):  # fill in slot order: deterministic
+            for j in ti.static(range(4)):
+                i = self.tet_vertices[self.active_list[k]][j]
+                self.vertex_corners[self.vertex_corner_start[i]] = 4 * k + j
+                self.vertex_corner_start[i] += 1
+        ti.loop_config(serialize=True)
+        for r in range(n):  # the fill advanced every start to the next vertex's: shift back
+            i = n - 1 - r
+            self.vertex_corner_start[i + 1] = self.vertex_corner_start[i]
+        self.vertex_corner_start[0] = 0
 
     @ti.kernel
     def _mark_covered(self):
@@ -247,10 +280,13 @@ class Simulator:
 
     @ti.kernel
     def _lump_masses(self):
-        for k in range(self.counts[0]):
-            t = self.active_list[k]
-            for j in ti.static(range(4)):
-                self.vertex_mass[self.tet_vertices[t][j]] += 0.25 * self.tet_mass[t]
+        """Lumped mass: a quarter of each active tet's rho V on each of its corners."""
+        for n in range(self.counts[1]):
+            i = self.needed_list[n]
+            m = 0.0
+            for e in range(self.vertex_corner_start[i], self.vertex_corner_start[i + 1]):
+                m += 0.25 * self.tet_mass[self.active_list[self.vertex_corners[e] // 4]]
+            self.vertex_mass[i] = m
 
     # ------------------------------------------------------------ hanging vertices
     @ti.kernel
@@ -268,6 +304,7 @@ class Simulator:
         """Pass what landed on hanging vertices (forces, masses) to their edge ends, fine to coarse."""
         for L_rev in ti.static(range(self.level_count - 1)):
             L = self.level_count - 1 - L_rev
+            ti.loop_config(serialize=True)  # hanging vertices share edge ends; serial keeps sums repeatable
             for k in range(self.hanging_count[L]):
                 i = self.hanging_list[self.level_vertex_start[L] + k]
                 a, b = self.vertex_parent_edge[i][0], self.vertex_parent_edge[i][1]
@@ -278,9 +315,7 @@ class Simulator:
     # ------------------------------------------------------------ physics
     @ti.kernel
     def element_forces(self):
-        """Strain, stress and vertex forces of every active tet (DESIGN 3)."""
-        for k in range(self.counts[1]):
-            self.f[self.needed_list[k]] = ti.Vector.zero(float, 3)
+        """Strain, stress and corner forces of every active tet (DESIGN 3), then the sum per vertex."""
         for k in range(self.counts[0]):
             t = self.active_list[k]
             a, b, c, d = self.tet_vertices[t][0], self.tet_vertices[t][1], self.tet_vertices[t][2], self.tet_vertices[t][3]
@@ -295,10 +330,16 @@ class Simulator:
             f1 = ti.Vector([H[0, 0], H[1, 0], H[2, 0]])
             f2 = ti.Vector([H[0, 1], H[1, 1], H[2, 1]])
             f3 = ti.Vector([H[0, 2], H[1, 2], H[2, 2]])
-            self.f[b] += f1
-            self.f[c] += f2
-            self.f[d] += f3
-            self.f[a] += -(f1 + f2 + f3)
+            self.corner_force[k, 0] = -(f1 + f2 + f3)
+            self.corner_force[k, 1] = f1
+            self.corner_force[k, 2] = f2
+            self.corner_force[k, 3] = f3
+        for n in range(self.counts[1]):
+            i = self.needed_list[n]
+            total = ti.Vector.zero(float, 3)
+            for e in range(self.vertex_corner_start[i], self.vertex_corner_start[i + 1]):
+                total += self.corner_force[self.vertex_corners[e] // 4, self.vertex_corners[e] % 4]
+            self.f[i] = total
 
     @ti.kernel
     def integrate(self, dt: float):
@@ -329,20 +370,22 @@ class Simulator:
     # ------------------------------------------------------------ level switching (paper 5)
     @ti.kernel
     def recover_nodal_strain(self):
-        """Volume-weighted nodal average of the active tets' strains (Zienkiewicz-Zhu style)."""
-        for k in range(self.counts[1]):
-            i = self.needed_list[k]
-            self.node_strain[i] = vec6(0.0)
-            self.node_weight[i] = 0.0
+        """Volume-weighted nodal average of the active tets' strains (Zienkiewicz-Zhu style),
+        and the largest strain component of the active set."""
         self.strain_scale[None] = 0.0
-        for k in range(self.counts[0]):
-            t = self.active_list[k]
-            ti.atomic_max(self.strain_scale[None], ti.abs(self.tet_strain[t]).max())
-            V = self.tet_rest_volume[t]
-            for j in ti.static(range(4)):
-                i = self.tet_vertices[t][j]
-                self.node_strain[i] += V * self.tet_strain[t]
-                self.node_weight[i] += V
+        for n in range(self.counts[1]):
+            i = self.needed_list[n]
+            strain = ti.Vector.zero(float, 6)
+            weight = 0.0
+            largest = 0.0  # of the incident tets' strains: one atomic per vertex, not per tet
+            for e in range(self.vertex_corner_start[i], self.vertex_corner_start[i + 1]):
+                t = self.active_list[self.vertex_corners[e] // 4]
+                strain += self.tet_rest_volume[t] * self.tet_strain[t]
+                weight += self.tet_rest_volume[t]
+                largest = ti.max(largest, ti.abs(self.tet_strain[t]).max())
+            self.node_strain[i] = strain
+            self.node_weight[i] = weight
+            ti.atomic_max(self.strain_scale[None], largest)
 
     @ti.func
     def _range_half_width(self, row):
