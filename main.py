@@ -43,7 +43,8 @@ def parse_args(argv):
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
     p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
     p.add_argument("--deterministic", action="store_true",
-                   help="one CPU thread: bitwise-repeatable runs (parallel force sums vary in the last bits)")
+                   help="one CPU thread (runs repeat bitwise with any thread count; this also makes step "
+                        "timings independent of the thread scheduler)")
     p.add_argument("--plot-precompute", type=int, metavar="TET", help="plot a tet's stress-strain curves and exit")
     p.add_argument("--export-mesh", action="store_true", help="write the deformed surface per frame (PLY)")
     p.add_argument("--mesh", help="surface mesh file to use instead of a MeshFile scene's own")

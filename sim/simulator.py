@@ -266,7 +266,8 @@ class Simulator:
         self.counts[2] = 0
         for L in self.hanging_count:
             self.hanging_count[L] = 0
-        for i in self.vertex_used:
+        ti.loop_config(serialize=True)  # lists in index order: the hanging gathers then repeat bitwise
+        for i in range(self.vertex_used.shape[0]):
             if self.vertex_used[i] or self.vertex_hanging[i]:
                 k = ti.atomic_add(self.counts[1], 1)
                 self.needed_list[k] = i

@@ -589,30 +589,16 @@ def test_keyboard_interrupt_inside_the_precompute_leaves_the_cache_clean(tmp_pat
 
 
 # ------------------------------------------------------------------ 4. determinism
-UNIFORM_PARALLEL_TOLERANCE = 1e-5   # relative tip difference of two parallel runs, no switching
-ADAPTIVE_PARALLEL_TOLERANCE = 0.1   # the same with switching (see the docstring)
+def test_runs_are_bitwise_identical_with_one_or_two_threads(tmp_path, wrapper):
+    """The same scene gives identical stats.csv (every column but step_ms, a wall time) and
+    bitwise identical final positions and velocities: twice with --deterministic (one CPU
+    thread), twice with two threads (uniform and adaptive), and one thread against two.
 
-
-def tip_history(folder):
-    return np.array([[float(row[f"tip_d{axis}"]) for axis in "xyz"] for row in read_stats(folder / "stats.csv")])
-
-
-def test_deterministic_runs_are_bitwise_identical_and_parallel_runs_close(tmp_path, wrapper):
-    """Two --deterministic runs (one CPU thread) of the same adaptive scene give identical stats.csv
-    (every column but step_ms, a wall time) and bitwise identical final positions and velocities.
-
-    Without it (two threads here) the force pass adds each tet's forces into its vertices with
-    parallel atomic float adds and the active list is filled through atomic counters, so the
-    summation order, and with it the last bits of the f32 sums, changes from run to run. Measured
-    over 12 frames of an 8 x 2 x 2 cantilever (~1,600 steps), as the largest difference of the
-    tip displacement relative to its largest value:
-    - uniform mode (no switching): about 1e-6, f32 rounding that does not grow; bound 1e-5;
-    - adaptive: up to 3e-2. A tet whose strain sits at a switching threshold refines (or
-      coarsens) in one run and not in the other, and from then on the two runs differ by the
-      discretization difference of the two active sets. In f64 the same parallel adaptive runs
-      agree to the 7 digits of stats.csv with identical switch counts, so the switching logic
-      itself has no race; f32 noise tips threshold decisions. Bound 0.1. Use --deterministic
-      (or f64) where runs must repeat."""
+    Why this holds in parallel: the active list and the vertex lists are built in index
+    order, forces, masses and nodal strains are gathered per vertex over a fixed list of
+    corners (no float atomics), and the hanging-vertex sums run serially, so no sum depends
+    on thread timing. (Before the gather, two-thread adaptive runs differed by up to 3e-2
+    of the tip displacement: f32 noise tipped switching thresholds.)"""
     scene = write_cantilever(tmp_path, cells=(8, 2, 2))
 
     def launch(tag, *flags):
@@ -635,14 +621,9 @@ def test_deterministic_runs_are_bitwise_identical_and_parallel_runs_close(tmp_pa
     one_a, one_b = np.load(tmp_path / "one_a.npy"), np.load(tmp_path / "one_b.npy")
     assert one_a.tobytes() == one_b.tobytes(), f"max difference {np.abs(one_a - one_b).max()}"
 
-    differences = {}
     for mode in ("uniform", "adaptive"):
-        a, b = tip_history(tmp_path / f"{mode}_a"), tip_history(tmp_path / f"{mode}_b")
-        differences[mode] = np.abs(a - b).max() / np.abs(a).max()
-        assert np.all(np.isfinite(np.load(tmp_path / f"{mode}_a.npy")))
-    one_thread = tip_history(tmp_path / "one_a")
-    versus = np.abs(one_thread - tip_history(tmp_path / "adaptive_a")).max() / np.abs(one_thread).max()
-    print(f"parallel runs, tip difference / largest tip displacement: uniform {differences['uniform']:.2e}, "
-          f"adaptive {differences['adaptive']:.2e}; one thread vs parallel (adaptive) {versus:.2e}")
-    assert differences["uniform"] < UNIFORM_PARALLEL_TOLERANCE
-    assert differences["adaptive"] < ADAPTIVE_PARALLEL_TOLERANCE
+        assert stats(f"{mode}_a") == stats(f"{mode}_b"), mode
+        a, b = np.load(tmp_path / f"{mode}_a.npy"), np.load(tmp_path / f"{mode}_b.npy")
+        assert np.all(np.isfinite(a)) and a.tobytes() == b.tobytes(), f"{mode}: max difference {np.abs(a - b).max()}"
+    assert stats("one_a") == stats("adaptive_a"), "one thread and two threads must agree"
+    assert np.load(tmp_path / "one_a.npy").tobytes() == np.load(tmp_path / "adaptive_a.npy").tobytes()
