@@ -236,11 +236,11 @@ def write_markdown(results, path):
     sp = results.get("scatter_probe")
     if sp and "ms" in sp:
         ms = sp["ms"]
-        add(f"Scatter probe ({sp['tets']} active tets, uniform): the float-atomic scatter to the vertices alone "
-            f"(4 corners x 3 floats, trivial arithmetic) takes {ms['scatter_vec3_atomic']:.2f} ms of element_forces' "
-            f"{ms['element_forces']:.2f} ms; writing the same values to a per-tet buffer takes "
-            f"{ms['write_per_tet_buffer']:.2f} ms. The recovery pass's scatter (4 x (6 + 1) floats) takes "
-            f"{ms['scatter_vec6_weight_atomic']:.2f} ms of recover_nodal_strain's {ms['recover_nodal_strain']:.2f} ms.\n")
+        add(f"Scatter probe ({sp['tets']} active tets, uniform), ms per call: a float-atomic scatter of 4 corners x 3 "
+            f"floats to the vertices (trivial arithmetic) {ms['scatter_vec3_atomic']:.2f}, the same values written to a "
+            f"per-tet buffer {ms['write_per_tet_buffer']:.2f}, an atomic scatter of 4 x (6 + 1) floats (the recovery "
+            f"pass's old pattern) {ms['scatter_vec6_weight_atomic']:.2f}; for scale, element_forces "
+            f"{ms['element_forces']:.2f} and recover_nodal_strain {ms['recover_nodal_strain']:.2f}.\n")
     pc = results.get("precompute")
     if pc:
         add("## Precompute per scene file\n")
