@@ -136,7 +136,7 @@ def write_markdown(results, path):
     add("- Conventional method = the same code with every tet of one level active and switching off (`mode=\"uniform\"`). "
         "Adaptive: paper section 5 condition alone (`recovery_tol=None`, named `paper lt=<linear_tol>`) and with "
         "the recovery indicator (`recovery rt=<recovery_tol>`, linear_tol 0.05). Defaults otherwise "
-        "(coarsen_tol 0.25, hysteresis 0.7, switch_interval 4, dt = 0.4 x the stable limit of the finest active level).")
+        "(coarsen_tol 0.25, hysteresis 0.7, switch_interval 8, dt = 0.4 x the stable limit of the finest active level).")
     add("- All runs of one setting are built, warmed up (JIT excluded), reset, then advanced one frame each in "
         "a rotating order. Per-step time = wall time of a frame / its steps (includes switching and rebuilds); "
         "the median over frames is quoted with its interquartile range (IQR). Speed-up per step = median uniform "

@@ -206,7 +206,7 @@ class Levels:
     recovery_tol: float | None = 0.1
     recovery_floor: float = 1e-3
     precompute_samples: int = 24
-    switch_interval: int = 4
+    switch_interval: int = 8
 
     def __post_init__(self):
         _require(lambda: int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
