@@ -294,6 +294,9 @@ class Simulator:
     def resolve_hanging(self):
         """Hanging positions and velocities = midpoint of the parent edge, coarse to fine."""
         for L in ti.static(range(1, self.level_count)):
+            # Serial: hanging vertices are few, and waking the CPU thread pool for each
+            # level's loop costs ~0.1 ms here, more than the work.
+            ti.loop_config(serialize=True)
             for k in range(self.hanging_count[L]):
                 i = self.hanging_list[self.level_vertex_start[L] + k]
                 a, b = self.vertex_parent_edge[i][0], self.vertex_parent_edge[i][1]
