@@ -26,7 +26,7 @@ import main
 from hierarchy.mesh import MeshError, box_mesh
 from hierarchy.tree import build_hierarchy, validate_tet_mesh
 from sim.body import body_materials, build_tree
-from sim.materials import MaterialError, anisotropic, isotropic, isotropic_stiffness, orthotropic
+from sim.materials import MaterialError, anisotropic, isotropic, orthotropic
 from sim.runner import prepare_body, stable_dt_per_level
 from sim.scene import Box, Levels, Regions, Scene, SceneError, Simulation, Sphere, TetMesh, fixed_mask
 
