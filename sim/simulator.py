@@ -292,6 +292,10 @@ class Simulator:
     # ------------------------------------------------------------ hanging vertices
     @ti.kernel
     def resolve_hanging(self):
+        self._resolve_hanging()
+
+    @ti.func
+    def _resolve_hanging(self):
         """Hanging positions and velocities = midpoint of the parent edge, coarse to fine."""
         for L in ti.static(range(1, self.level_count)):
             # Serial: hanging vertices are few, and waking the CPU thread pool for each
@@ -305,6 +309,10 @@ class Simulator:
 
     @ti.kernel
     def gather_to_parents(self, q: ti.template()):
+        self._gather_to_parents(q)
+
+    @ti.func
+    def _gather_to_parents(self, q: ti.template()):
         """Pass what landed on hanging vertices (forces, masses) to their edge ends, fine to coarse."""
         for L_rev in ti.static(range(self.level_count - 1)):
             L = self.level_count - 1 - L_rev
@@ -319,6 +327,10 @@ class Simulator:
     # ------------------------------------------------------------ physics
     @ti.kernel
     def element_forces(self):
+        self._element_forces()
+
+    @ti.func
+    def _element_forces(self):
         """Strain, stress and corner forces of every active tet (DESIGN 3), then the sum per vertex."""
         for k in range(self.counts[0]):
             t = self.active_list[k]
@@ -347,6 +359,10 @@ class Simulator:
 
     @ti.kernel
     def integrate(self, dt: float):
+        self._integrate(dt)
+
+    @ti.func
+    def _integrate(self, dt):
         """Symplectic Euler on the free vertices, then ground contact."""
         for k in range(self.counts[2]):
             i = self.free_list[k]
@@ -363,13 +379,15 @@ class Simulator:
             self.v[i] = v
             self.x[i] = x
 
-    def step(self, dt):
-        """One symplectic Euler step of the active set; hanging vertices are kept on their
-        parent edges at the end, so positions read between steps are crack-free."""
-        self.element_forces()
-        self.gather_to_parents(self.f)
-        self.integrate(dt)
-        self.resolve_hanging()
+    @ti.kernel
+    def step(self, dt: float):
+        """One symplectic Euler step of the active set, in one kernel launch (each launch
+        costs ~60 us here); hanging vertices are put back on their parent edges at the end,
+        so positions read between steps are crack-free."""
+        self._element_forces()
+        self._gather_to_parents(self.f)
+        self._integrate(dt)
+        self._resolve_hanging()
 
     # ------------------------------------------------------------ level switching (paper 5)
     @ti.kernel
