@@ -119,26 +119,26 @@ class Simulator:
         self.gravity = ti.Vector.field(3, float, ())             # m/s^2
         self.gravity[None] = list(gravity)
 
+        self.real_dtype = np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
         self._upload(tree, constants, tet_density, fixed)
 
     # ------------------------------------------------------------ set-up
     def _upload(self, tree, constants, tet_density, fixed):
-        real = np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
-        tree_real = lambda a: np.ascontiguousarray(a, dtype=real)  # noqa: E731
+        as_real = lambda a: np.ascontiguousarray(a, dtype=self.real_dtype)  # noqa: E731  (the fields' float type)
         self.tet_vertices.from_numpy(tree.tet_vertices)
         self.tet_level.from_numpy(tree.tet_level)
         self.tet_parent.from_numpy(tree.tet_parent)
         self.tet_first_child.from_numpy(tree.tet_first_child)
-        self.tet_rest_volume.from_numpy(tree_real(tree.tet_rest_volume))
-        self.tet_Dm_inv.from_numpy(tree_real(tree.tet_Dm_inv))
-        self.tet_mass.from_numpy(tree_real(tet_density * tree.tet_rest_volume))
+        self.tet_rest_volume.from_numpy(as_real(tree.tet_rest_volume))
+        self.tet_Dm_inv.from_numpy(as_real(tree.tet_Dm_inv))
+        self.tet_mass.from_numpy(as_real(tet_density * tree.tet_rest_volume))
         self.tet_constants.from_numpy(constants.tet_constants)
-        self.constants_C.from_numpy(tree_real(constants.C))
-        self.constants_D.from_numpy(tree_real(constants.D))
-        self.constants_lower.from_numpy(tree_real(np.maximum(constants.lower, -UNBOUNDED)))
-        self.constants_upper.from_numpy(tree_real(np.minimum(constants.upper, UNBOUNDED)))
-        self.constants_stiffness.from_numpy(tree_real(np.linalg.eigvalsh(constants.C).max(axis=1)))
-        self.vertex_rest.from_numpy(tree_real(tree.vertex_rest))
+        self.constants_C.from_numpy(as_real(constants.C))
+        self.constants_D.from_numpy(as_real(constants.D))
+        self.constants_lower.from_numpy(as_real(np.maximum(constants.lower, -UNBOUNDED)))
+        self.constants_upper.from_numpy(as_real(np.minimum(constants.upper, UNBOUNDED)))
+        self.constants_stiffness.from_numpy(as_real(np.linalg.eigvalsh(constants.C).max(axis=1)))
+        self.vertex_rest.from_numpy(as_real(tree.vertex_rest))
         self.vertex_parent_edge.from_numpy(tree.vertex_parent_edge)
         self.vertex_level.from_numpy(tree.vertex_level)
         self.vertex_fixed.from_numpy(np.asarray(fixed, dtype=np.int32))
@@ -148,7 +148,7 @@ class Simulator:
         """Rest shape, initial velocity, every tet of ``level`` active."""
         self.x.copy_from(self.vertex_rest)
         free = 1.0 - self.vertex_fixed.to_numpy()[:, None]
-        self.v.from_numpy((free * self.initial_velocity[None, :]).astype(self.vertex_rest.to_numpy().dtype))
+        self.v.from_numpy((free * self.initial_velocity[None, :]).astype(self.real_dtype))
         self.activate_level(level)
         self.rebuild()
 
@@ -550,10 +550,7 @@ class Simulator:
         self.energy[None] = 0.0
         for k in range(self.counts[0]):
             t = self.active_list[k]
-            E = green_strain(deformation_gradient(
-                self.x[self.tet_vertices[t][0]], self.x[self.tet_vertices[t][1]],
-                self.x[self.tet_vertices[t][2]], self.x[self.tet_vertices[t][3]], self.tet_Dm_inv[t]))
-            e = strain_voigt(E)
+            e = self._tet_strain_now(t)
             self.energy[None] += 0.5 * self.tet_rest_volume[t] * e.dot(self.constants_C[self.tet_constants[t]] @ e)
 
     def elastic_energy(self):
