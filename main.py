@@ -5,23 +5,18 @@ and stats.csv under out/<scene name>/; with a display and without --headless a
 GGUI window opens. Exit status: 0 done, 2 bad input, 3 the simulation blew up.
 """
 import argparse
-import ast
 import dataclasses
-import glob
 import os
-import runpy
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.abspath(__file__))
-SCENES_DIR = os.path.join(ROOT, "scenes")
+from sim.backend import init_taichi
+# UserError and load_scene stay reachable as main.UserError and main.load_scene.
+from sim.loading import ROOT, SCENES_DIR, UserError, load_scene, scene_files, scene_mistake, scene_summary
+
 DEFAULT_SCENE = os.path.join(SCENES_DIR, "cantilever.py")
 EXIT_BAD_INPUT = 2
 EXIT_BLOW_UP = 3
-
-
-class UserError(Exception):
-    """A mistake in a scene or on the command line: printed as one line, exit status 2."""
 
 
 def parse_args(argv):
@@ -52,68 +47,9 @@ def parse_args(argv):
 
 
 # ------------------------------------------------------------------ scenes
-def scene_code_line(error, path):
-    """(file, line) of the innermost frame of ``error``'s traceback in scene code: the scene
-    file at ``path``, a file beside it or one in scenes/ (a scene it imports); None if none."""
-    if isinstance(error, SyntaxError) and error.filename:
-        return error.filename, error.lineno
-    folders = {os.path.dirname(os.path.abspath(path)), SCENES_DIR}
-    found, tb = None, error.__traceback__
-    while tb is not None:
-        filename = tb.tb_frame.f_code.co_filename  # "<string>" for dataclass-made __init__
-        if not filename.startswith("<") and os.path.dirname(os.path.abspath(filename)) in folders:
-            found = (filename, tb.tb_lineno)
-        tb = tb.tb_next
-    return found
-
-
-def scene_mistake(error, path):
-    """One line for an exception raised by scene code (its lines or a predicate it defines),
-    'file:line: Type: message'; None when the exception came from elsewhere (a bug, not the user's)."""
-    where = scene_code_line(error, path)
-    if where is None:
-        return None
-    if isinstance(error, SyntaxError):
-        return f"{where[0]}:{where[1]}: syntax error: {error.msg}"
-    return f"{where[0]}:{where[1]}: {type(error).__name__}: {' '.join(str(error).split())}"
-
-
-def load_scene(path):
-    """Run a scene file and return its SCENE, turning user mistakes into one-line UserErrors."""
-    from hierarchy.mesh import MeshError
-    from sim.materials import MaterialError
-    from sim.scene import Scene, SceneError, explain_type_error
-
-    if not os.path.isfile(path):
-        raise UserError(f"{path}: no such scene file (try: python main.py --list)")
-    for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project and scenes/_root
-        if folder not in sys.path:
-            sys.path.insert(0, folder)
-    try:
-        namespace = runpy.run_path(path, run_name="scene")
-    except (SceneError, MaterialError, MeshError) as error:
-        where = scene_code_line(error, path)
-        raise UserError(f"{where[0]}:{where[1]}: {error}" if where else f"{path}: {error}") from None
-    except Exception as error:  # anything else a scene file's own code raises is the user's mistake
-        explained = explain_type_error(error) if isinstance(error, TypeError) else None
-        where = scene_code_line(error, path)
-        if explained is not None:
-            raise UserError(f"{where[0]}:{where[1]}: {explained}" if where else f"{path}: {explained}") from None
-        message = scene_mistake(error, path)
-        if message is None:
-            raise
-        raise UserError(message) from None
-    scene = namespace.get("SCENE")
-    if not isinstance(scene, Scene):
-        raise UserError(f"{path}: defines no SCENE = Scene(...)")
-    return scene
-
-
 def list_scenes():
-    for path in sorted(glob.glob(os.path.join(SCENES_DIR, "[!_]*.py"))):
-        with open(path) as handle:
-            doc = ast.get_docstring(ast.parse(handle.read())) or ""
-        print(f"{os.path.relpath(path, ROOT):32s} {doc.splitlines()[0] if doc else ''}")
+    for path in scene_files():
+        print(f"{os.path.relpath(path, ROOT):32s} {scene_summary(path)}")
 
 
 def apply_overrides(scene, args):
@@ -141,24 +77,6 @@ def apply_overrides(scene, args):
     except SceneError as error:
         raise UserError(f"command line: {error}") from None
     return dataclasses.replace(scene, levels=levels, simulation=simulation, render=render)
-
-
-def init_taichi(arch, precision, deterministic=False):
-    import taichi as ti
-
-    fp = ti.f64 if precision == "f64" else ti.f32
-    backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
-    threads = dict(cpu_max_num_threads=1) if deterministic else {}
-    if deterministic and arch != "cpu":
-        print("note: --deterministic runs on one cpu thread", file=sys.stderr)
-        arch = "cpu"
-    try:
-        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
-        if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
-            print(f"note: backend {arch} is not available here; running on cpu", file=sys.stderr)
-    except Exception as error:  # a missing driver shows up in many forms
-        print(f"note: backend {arch} failed ({error}); running on cpu", file=sys.stderr)
-        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
 
 
 # ------------------------------------------------------------------ info
@@ -256,8 +174,6 @@ def has_display():
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     from hierarchy.mesh import MeshError
     from sim.materials import MaterialError
     from sim.runner import BlowUp

@@ -24,7 +24,7 @@ GRAVITY = 9.81
 
 
 def base_scene():
-    from main import load_scene
+    from sim.loading import load_scene
     return load_scene(CANTILEVER)
 
 

@@ -35,7 +35,7 @@ def simulate(path, frames, renderer):
     """(last frame image (H, W, 3) uint8, times (F,) s, tip y displacement (F,) m, active per level, seconds)."""
     import numpy as np
 
-    from main import load_scene
+    from sim.loading import load_scene
     from sim.output import surface_frame
     from sim.render import make_viewer
     from sim.runner import Run
@@ -103,7 +103,7 @@ def main(argv=None):
     if args.frames < 1:
         print("error: --frames: a positive number of frames expected", file=sys.stderr)
         return 2
-    from main import init_taichi
+    from sim.backend import init_taichi
 
     init_taichi(args.arch, "f32")
     results = []

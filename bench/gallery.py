@@ -6,7 +6,6 @@ Writes docs/gallery/<scene>.png (among the first N frames, the one showing the m
 at once, then the most deformed) and prints each scene's run time and active-tet range.
 """
 import argparse
-import glob
 import os
 import sys
 import time
@@ -27,18 +26,18 @@ def main():
 
     import imageio.v3 as iio
     import numpy as np
-    import taichi as ti
 
-    from main import load_scene
+    from sim.backend import init_taichi
+    from sim.loading import load_scene, scene_files
     from sim.output import surface_frame
     from sim.render import make_viewer
     from sim.runner import Run
 
-    ti.init(arch=ti.cpu, log_level=ti.WARN)
+    init_taichi("cpu", "f32")
     width, height = (int(v) for v in args.res.split("x"))
     out_dir = os.path.join(ROOT, "docs", "gallery")
     os.makedirs(out_dir, exist_ok=True)
-    paths = args.scenes or sorted(glob.glob(os.path.join(ROOT, "scenes", "[!_]*.py")))
+    paths = args.scenes or scene_files()
     for path in paths:
         scene = load_scene(path)
         scene = dataclasses.replace(scene, render=dataclasses.replace(scene.render, resolution=(width, height)))
@@ -51,7 +50,7 @@ def main():
             actives.append(sum(stats.active_per_level))
             # prefer frames that show the most levels at once, then the most deformed
             levels_shown = sum(1 for n in stats.active_per_level if n > 0)
-            score = levels_shown + min(float(np.abs(run.sim.x.to_numpy() - run.tree.vertex_rest).max()), 0.99)
+            score = levels_shown + min(float(np.abs(run.snapshot().x - run.tree.vertex_rest).max()), 0.99)
             if score > best_score:
                 best, best_score = viewer.render(surface_frame(run, scene.render.color_by)), score
         viewer.close()

@@ -13,7 +13,6 @@ tip.png, scale.png.
 """
 import argparse
 import datetime
-import glob
 import json
 import math
 import os
@@ -29,6 +28,7 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 import cases  # noqa: E402  (puts the repository root on sys.path)
 from cases import ROOT, SCENES_DIR, SETTINGS, base_scene, beam_theory, finest_tets, variant  # noqa: E402
+from sim.backend import init_taichi  # noqa: E402
 
 SECTIONS = ("static", "dynamics", "overhead", "scale", "precompute")
 T0 = time.perf_counter()
@@ -43,26 +43,6 @@ def quiet(*_):
 
 
 # ---------------------------------------------------------------- Taichi
-def init_taichi(arch, precision):
-    """ti.init on the requested backend; the CPU with a note when it is not available."""
-    import taichi as ti
-    fp = ti.f64 if precision == "f64" else ti.f32
-    backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
-    note = None
-    try:
-        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN)
-        if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
-            note = f"backend {arch} is not available here; running on cpu"
-    except Exception as error:  # a missing driver shows up in many forms
-        note = f"backend {arch} failed ({error}); running on cpu"
-        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN)
-    if note:
-        print(f"note: {note}", file=sys.stderr)
-    actual = ti.lang.impl.current_cfg().arch
-    return dict(requested=arch, backend=str(actual).split(".")[-1], precision=precision, note=note,
-                taichi=".".join(str(v) for v in ti.__version__))
-
-
 def sync():
     import taichi as ti
     ti.sync()
@@ -76,33 +56,13 @@ def make_run(scene):
     for _ in range(2 * scene.levels.switch_interval):
         run.step(run.current_dt())
     if run.adaptive:  # compile the switch kernels even when no switch happened yet
-        run.sim.apply_switches()
-        if hasattr(run.sim, "_clear_coarsen_marks"):
-            run.sim._clear_coarsen_marks()
+        run.sim.switcher.apply_switches()
+        run.sim.switcher.clear_coarsen_marks()
     run.sim.stats()
     run.probe_displacements()
-    run.reset()
-    run.sim.tet_strain.fill(0.0)   # no strain left from the warm-up for the first switch pass
-    count_rebuilds(run)
+    run.reset()   # clears the warm-up's strains too, so the first switch pass sees none
     sync()
     return run
-
-
-def count_rebuilds(run):
-    """Count the active-set rebuilds (one per switching pass that switched) without timing them."""
-    sim = run.sim
-    original = sim.rebuild
-    counter = dict(rebuilds=0)
-
-    def counted():
-        counter["rebuilds"] += 1
-        original()
-
-    try:
-        sim.rebuild = counted
-        run.bench_counter = counter
-    except AttributeError:   # a class that forbids it: no counts
-        run.bench_counter = None
 
 
 def quartiles(values):
@@ -129,11 +89,10 @@ def lockstep(runs, frames, label):
         k = f % len(alive) if alive else 0
         for n in alive[k:] + alive[:k]:
             run = runs[n]
-            counter = getattr(run, "bench_counter", None)
-            before = counter["rebuilds"] if counter else 0
+            before = run.sim.rebuild_count
             stats = run.advance_frame()
             r = rec[n]
-            r["rebuilds"].append(counter["rebuilds"] - before if counter else None)
+            r["rebuilds"].append(run.sim.rebuild_count - before)
             r["t"].append(stats.time)
             r["tip"].append([float(v) for v in stats.probes["tip"]])
             r["steps"].append(stats.steps)
@@ -177,7 +136,7 @@ def summarize(rec, ref, common_s=None):
                final_active_per_level=rec["active"][-1], refinements=int(np.sum(rec["refinements"])),
                coarsenings=int(np.sum(rec["coarsenings"])), max_hanging=int(max(rec["hanging"] or [0])),
                failed=rec["failed"])
-    if rec["rebuilds"] and None not in rec["rebuilds"]:
+    if rec["rebuilds"]:
         out["rebuilds"] = int(np.sum(rec["rebuilds"]))
         out["rebuilds_per_100_steps"] = 100.0 * out["rebuilds"] / max(out["steps"], 1)
     if ref is not None and rec["failed"] is None and ref["failed"] is None:
@@ -283,15 +242,7 @@ def static_deflection(cfg):
                      damping=damping)
         run = make_run(sc)
         if previous_x is not None:   # warm start: the coarser level's shape, interpolated
-            x = previous_x.copy()
-            tree = run.tree
-            start = tree.level_vertex_start
-            for L in range(1, tree.level_count):
-                ids = np.arange(start[L], start[L + 1])
-                edge = tree.vertex_parent_edge[ids]
-                x[ids] = 0.5 * (x[edge[:, 0]] + x[edge[:, 1]])
-            run.sim.x.from_numpy(x.astype(run.sim.x.to_numpy().dtype))
-            run.sim.resolve_hanging()
+            run.set_positions(run.tree.fill_edge_midpoints(previous_x))
         history = [run.probe_displacements()["tip"][1]]
         started = time.perf_counter()
         steps = 0
@@ -309,7 +260,7 @@ def static_deflection(cfg):
                     break
         run.check_health(stats)
         delta = -history[-1]
-        previous_x = run.sim.x.to_numpy().astype(np.float64)
+        previous_x = run.sim.state.x.to_numpy().astype(np.float64)
         rows.append(dict(level=level, tets=int(run.tree.level_tet_count[level]),
                          cubes_across_height=int(scene.geometry.cells[1] * 2 ** level),
                          tip_deflection_m=delta, ratio_euler_bernoulli=delta / theory["euler_bernoulli"],
@@ -358,18 +309,20 @@ def kernel_breakdown(run, repeat):
     switching pass, its parts and a rebuild); the calls are interleaved, ``repeat`` rounds."""
     sim = run.sim
     dt = run.current_dt()
-    fns = dict(element_forces=sim.element_forces, gather_to_parents=lambda: sim.gather_to_parents(sim.f),
-               integrate=lambda: sim.integrate(dt), resolve_hanging=sim.resolve_hanging,
-               sim_step=lambda: sim.step(dt))
+    switcher = sim.switcher
+    fns = dict(element_forces=sim.forces.compute_kernel,
+               gather_to_masters=lambda: sim.active.gather_to_masters_kernel(sim.forces.f),
+               resolve_hanging=sim.active.resolve_hanging_kernel, sim_step=lambda: sim.advance(dt))
     out = {}
     if run.adaptive:
-        o = run.switching
+        o = sim.switching
         rt = o.recovery_tol or 0.0
         fns["switch_levels_pass"] = lambda: sim.switch_levels(o)
-        parts = dict(recover_nodal_strain=lambda: sim.recover_nodal_strain(),
-                     mark_refinements=lambda: sim.mark_refinements(o.max_level, rt, o.recovery_floor),
-                     mark_coarsenings=lambda: sim.mark_coarsenings(o.hysteresis, o.coarsen_tol, rt, o.recovery_floor),
-                     read_switch_counts=lambda: sim.switch_counts.to_numpy())
+        parts = dict(recover_nodal_strain=lambda: switcher.recover_nodal_strain(),
+                     mark_refinements=lambda: switcher.mark_refinements(o.max_level, rt, o.recovery_floor),
+                     mark_coarsenings=lambda: switcher.mark_coarsenings(o.hysteresis, o.coarsen_tol, rt,
+                                                                        o.recovery_floor),
+                     read_switch_counts=lambda: switcher.tally.to_numpy())
         try:   # the parts of a switching pass (no switch happens in the forced-finest state)
             for fn in parts.values():
                 fn()
@@ -377,7 +330,7 @@ def kernel_breakdown(run, repeat):
             fns.update(parts)
         except (AttributeError, TypeError) as error:   # the simulator changed: skip the parts
             out["parts_error"] = str(error)
-        fns["rebuild"] = sim.rebuild
+        fns["rebuild"] = sim.active.rebuild
     for k in list(fns):   # a kernel the simulator no longer has (or calls differently) is left out
         try:
             fns[k]()
@@ -389,7 +342,7 @@ def kernel_breakdown(run, repeat):
         for k, fn in fns.items():
             times[k].append(time_call(fn, 1))
     if run.adaptive:
-        sim.switch_levels(run.switching)
+        sim.switch_levels()
     out.update({k: float(np.median(v)) for k, v in times.items()})
     return out
 
@@ -405,9 +358,8 @@ def pre_deform(run, sag=PRE_DEFORM):
     x = np.array(X, dtype=np.float64)
     L = float(np.ptp(X[:, 0]))
     x[:, 1] -= sag * ((X[:, 0] - X[:, 0].min()) / L) ** 2
-    run.sim.x.from_numpy(x.astype(run.sim.x.to_numpy().dtype))
-    run.sim.resolve_hanging()
-    run.sim.element_forces()       # fills tet_strain of the active tets
+    run.set_positions(x)
+    run.sim.compute_forces()       # fills tet_strain of the active tets
     sync()
 
 
@@ -507,36 +459,38 @@ def scatter_probe(cfg):
     """How much of the force and recovery passes is the float-atomic scatter to vertices: the same
     scatter with trivial arithmetic, against writing the same values to a per-tet buffer."""
     import taichi as ti
+
+    from sim.active_set import Count
     count = cfg["big_levels"]
     run = make_run(variant(base_scene(), E=SETTINGS["small"]["E"], count=count, mode="uniform"))
     sim = run.sim
     try:
-        buf = ti.Vector.field(3, float, (sim.tet_vertices.shape[0], 4))
+        buf = ti.Vector.field(3, float, (sim.model.tet_vertices.shape[0], 4))
 
         @ti.kernel
         def scatter_vec3():
-            for k in range(sim.counts[0]):
-                t = sim.active_list[k]
+            for k in range(sim.active.counts[Count.ACTIVE]):
+                t = sim.active.active_list[k]
                 for j in ti.static(range(4)):
-                    sim.f[sim.tet_vertices[t][j]] += 1e-9 * sim.x[sim.tet_vertices[t][j]]
+                    sim.forces.f[sim.model.tet_vertices[t][j]] += 1e-9 * sim.state.x[sim.model.tet_vertices[t][j]]
 
         @ti.kernel
         def write_per_tet():
-            for k in range(sim.counts[0]):
-                t = sim.active_list[k]
+            for k in range(sim.active.counts[Count.ACTIVE]):
+                t = sim.active.active_list[k]
                 for j in ti.static(range(4)):
-                    buf[t, j] = 1e-9 * sim.x[sim.tet_vertices[t][j]]
+                    buf[t, j] = 1e-9 * sim.state.x[sim.model.tet_vertices[t][j]]
 
         @ti.kernel
         def scatter_vec6_weight():
-            for k in range(sim.counts[0]):
-                t = sim.active_list[k]
+            for k in range(sim.active.counts[Count.ACTIVE]):
+                t = sim.active.active_list[k]
                 for j in ti.static(range(4)):
-                    i = sim.tet_vertices[t][j]
-                    sim.node_strain[i] += sim.tet_strain[t]
-                    sim.node_weight[i] += 1.0
+                    i = sim.model.tet_vertices[t][j]
+                    sim.switcher.node_strain[i] += sim.state.tet_strain[t]
+                    sim.switcher.node_weight[i] += 1.0
 
-        fns = dict(element_forces=sim.element_forces, recover_nodal_strain=sim.recover_nodal_strain,
+        fns = dict(element_forces=sim.forces.compute_kernel, recover_nodal_strain=sim.switcher.recover_nodal_strain,
                    scatter_vec3_atomic=scatter_vec3, write_per_tet_buffer=write_per_tet,
                    scatter_vec6_weight_atomic=scatter_vec6_weight)
         for fn in fns.values():
@@ -555,9 +509,9 @@ def scatter_probe(cfg):
 
 def precompute(cfg):
     """Cold (fresh cache folder) and cached precompute time of each scene file."""
-    from main import load_scene
+    from sim.loading import load_scene, scene_files
     from sim.runner import prepare_body
-    paths = sorted(glob.glob(os.path.join(SCENES_DIR, "[!_]*.py")))
+    paths = scene_files()
     if cfg["precompute_scenes"] != "all":
         paths = [p for p in paths if os.path.basename(p) in cfg["precompute_scenes"]]
     rows = []

@@ -6,7 +6,10 @@ Layout (all levels in one set of arrays, ready to upload into Taichi fields):
   so the descendants of a tet at any deeper level are contiguous too;
 - vertices are numbered level by level: vertices of level l (those that first
   appear at level l) follow those of level l-1, and each such vertex (l > 0) is the
-  midpoint of its parent edge, two vertices of coarser levels.
+  midpoint of its parent edge, two vertices of coarser levels;
+- a quadratic tree holds one more vertex level than tet levels: the midpoints of the
+  finest tets' edges, so every tet has its 10 nodes (corners, then the midpoints of
+  edges 01, 02, 03, 12, 13, 23) in ``tet_nodes`` (DESIGN.md 3.1).
 """
 from dataclasses import dataclass, field
 
@@ -14,7 +17,7 @@ import numpy as np
 
 from hierarchy.mesh import MeshError, orient_positive
 from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count
-from hierarchy.refine import refine_red
+from hierarchy.refine import TET_EDGES, refine_red
 
 # Face i of a tetrahedron is the one opposite its vertex i.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
@@ -43,7 +46,8 @@ class Hierarchy:
     vertex_rest: np.ndarray          # (N, 3) float64 rest positions, metres
     vertex_level: np.ndarray         # (N,) int32 level at which each vertex first appears
     vertex_parent_edge: np.ndarray   # (N, 2) int32 endpoints of the parent edge; -1 for level 0
-    level_vertex_start: np.ndarray   # (L + 1,) int32: vertices of level l are [start[l], start[l+1])
+    level_vertex_start: np.ndarray   # (V + 1,) int32: vertices of vertex level l are [start[l], start[l+1]);
+                                     # V = L tet levels, or L + 1 in a quadratic tree
     tet_vertices: np.ndarray         # (T, 4) int32, positively oriented
     tet_level: np.ndarray            # (T,) int32
     tet_parent: np.ndarray           # (T,) int32; -1 at level 0
@@ -54,10 +58,37 @@ class Hierarchy:
     level_tet_start: np.ndarray      # (L,) int32
     level_tet_count: np.ndarray      # (L,) int32
     surface: EmbeddedSurface | None = field(default=None)
+    tet_nodes: np.ndarray | None = field(default=None)   # (T, 10) int32 in a quadratic tree, else None
 
     @property
     def level_count(self):
+        """Tet levels."""
         return len(self.level_tet_count)
+
+    @property
+    def vertex_level_count(self):
+        """Vertex levels: level_count, plus one in a quadratic tree."""
+        return len(self.level_vertex_start) - 1
+
+    @property
+    def quadratic(self):
+        return self.tet_nodes is not None
+
+    def edge_midpoints(self, a, b):
+        """The vertex at the midpoint of each edge (a[i], b[i]), or -1 where the tree has none."""
+        if not hasattr(self, "_edge_keys"):
+            n = self.vertex_count
+            edge = self.vertex_parent_edge.astype(np.int64)
+            has_parent = edge[:, 0] >= 0
+            keys = np.minimum(edge[:, 0], edge[:, 1])[has_parent] * n + np.maximum(edge[:, 0], edge[:, 1])[has_parent]
+            order = np.argsort(keys)
+            self._edge_keys, self._edge_midpoint = keys[order], np.flatnonzero(has_parent)[order]
+        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        if len(self._edge_keys) == 0:  # a one-level linear tree refines nothing
+            return np.full(a.shape, -1)
+        keys = np.minimum(a, b) * self.vertex_count + np.maximum(a, b)
+        pos = np.minimum(np.searchsorted(self._edge_keys, keys), len(self._edge_keys) - 1)
+        return np.where(self._edge_keys[pos] == keys, self._edge_midpoint[pos], -1)
 
     @property
     def finest_level(self):
@@ -75,6 +106,17 @@ class Hierarchy:
         """(count, 4) vertex indices of the tetrahedra of one level."""
         start = self.level_tet_start[level]
         return self.tet_vertices[start:start + self.level_tet_count[level]]
+
+    def fill_edge_midpoints(self, x):
+        """A copy of per-vertex values x (N, ...) in which every vertex above level 0 takes the
+        mean of its parent edge's ends, coarse to fine: level 0's values interpolated
+        affinely over every level (the numpy twin of the run time's hanging resolve)."""
+        x = np.array(x, dtype=np.float64)
+        for level in range(1, self.level_count):
+            ids = np.arange(self.level_vertex_start[level], self.level_vertex_start[level + 1])
+            edge = self.vertex_parent_edge[ids]
+            x[ids] = 0.5 * (x[edge[:, 0]] + x[edge[:, 1]])
+        return x
 
     def descendants(self, tet, level):
         """Index range [a, b) of the descendants of ``tet`` at ``level`` (>= its own)."""
@@ -161,12 +203,13 @@ def _surface_faces(tets):
     return (counts[inverse] == 1).reshape(-1, 4)
 
 
-def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh"):
+def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh", quadratic=False):
     """Refine a level-0 mesh ``levels - 1`` times into the tree.
 
     vertices (N, 3), tets (T, 4): the level-0 mesh (validated here);
-    levels: number of levels, >= 1 (level 0 is the coarsest);
-    surface_mesh: optional (vertices, faces) to embed for rendering.
+    levels: number of tet levels, >= 1 (level 0 is the coarsest);
+    surface_mesh: optional (vertices, faces) to embed for rendering;
+    quadratic: add the finest tets' edge midpoints as one more vertex level, and tet_nodes.
     """
     if int(levels) < 1:
         raise MeshError(f"{name}: levels must be at least 1, got {levels}")
@@ -182,6 +225,10 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh"):
         bey_tets.append(children.astype(np.int32))
         parent_edges.append(edges)
         level_vertex_start.append(len(vertices))
+    if quadratic:  # the nodes of the finest elements' edges; no tets are made there
+        vertices, _, edges = refine_red(vertices, bey_tets[-1])
+        parent_edges.append(edges)
+        level_vertex_start.append(len(vertices))
 
     counts = np.array([len(t) for t in bey_tets], dtype=np.int32)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
@@ -195,7 +242,7 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh"):
 
     x = vertices[tet_vertices]
     Dm = np.stack([x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]], axis=2)
-    vertex_level = np.repeat(np.arange(len(counts), dtype=np.int32), np.diff(level_vertex_start))
+    vertex_level = np.repeat(np.arange(len(level_vertex_start) - 1, dtype=np.int32), np.diff(level_vertex_start))
 
     tree = Hierarchy(
         vertex_rest=vertices,
@@ -214,6 +261,10 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh"):
     )
     # The surface flags were computed on Bey-ordered rows; map them to the re-oriented order.
     tree.tet_surface_faces = _reorder_face_flags(np.concatenate(bey_tets), tet_vertices, tree.tet_surface_faces)
+    if quadratic:
+        corners = tree.tet_vertices
+        midpoints = tree.edge_midpoints(corners[:, TET_EDGES[:, 0]], corners[:, TET_EDGES[:, 1]])
+        tree.tet_nodes = np.concatenate([corners, midpoints], axis=1).astype(np.int32)
     if surface_mesh is not None:
         tree.surface = embed_surface(tree, *surface_mesh)
     return tree

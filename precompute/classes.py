@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.materials import rotate_stiffness
+from precompute.voigt import rotate_stiffness
 
 # Normalised coordinates (|y| <= 1, see _normalised_corners) are quantised to 2^-18;
 # three such integers (offset into [0, 2^21)) pack into one int64 vertex key.

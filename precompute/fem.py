@@ -11,8 +11,8 @@ Energy density psi = Ev . C Ev / 2; its gradient with respect to vertex a is V P
 """
 import numpy as np
 
-# Voigt slot -> tensor index pair (i, j); slots 3..5 are the shears.
-VOIGT_PAIRS = np.array([[0, 0], [1, 1], [2, 2], [1, 2], [0, 2], [0, 1]])
+# The Voigt maps are used as fem.* by the solver and the tests.
+from precompute.voigt import VOIGT_PAIRS, tensor_from_voigt, voigt_from_tensor  # noqa: F401
 
 
 def shape_gradients(rest):
@@ -36,23 +36,6 @@ def determinant(F):
     return (F[:, 0, 0] * (F[:, 1, 1] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 1])
             - F[:, 0, 1] * (F[:, 1, 0] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 0])
             + F[:, 0, 2] * (F[:, 1, 0] * F[:, 2, 1] - F[:, 1, 1] * F[:, 2, 0]))
-
-
-def voigt_from_tensor(A, engineering):
-    """(..., 6) Voigt vector of symmetric (..., 3, 3) tensors; shears doubled when ``engineering``."""
-    v = A[..., VOIGT_PAIRS[:, 0], VOIGT_PAIRS[:, 1]]
-    if engineering:
-        v = v * np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
-    return v
-
-
-def tensor_from_voigt(v):
-    """Symmetric (..., 3, 3) tensors from (..., 6) Voigt stress vectors (true components)."""
-    A = np.empty(v.shape[:-1] + (3, 3))
-    for slot, (i, j) in enumerate(VOIGT_PAIRS):
-        A[..., i, j] = v[..., slot]
-        A[..., j, i] = v[..., slot]
-    return A
 
 
 def green_strain_voigt(F):

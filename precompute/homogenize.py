@@ -18,7 +18,7 @@ import numpy as np
 from precompute import cache, fem
 from precompute.classes import classify_level, material_table
 from precompute.solve import (BASES, BASIS_ENGINEERING, Batch, extract_subproblem, linear_homogenize, relax)
-from sim.materials import voigt_rotation
+from precompute.voigt import NotSPDError, check_spd, voigt_rotation
 
 # Sampled |alpha| run geometrically from here to 1: small enough to resolve a range of a
 # few tenths of a percent, which is what a stiff-in-compression StVK body gets at tight tolerances.
@@ -184,19 +184,10 @@ def _check_materials(tree, ids, materials):
     """ValueError naming a finest tet whose C is not SPD or whose D is not symmetric PSD."""
     first_tet = tree.level_tet_start[tree.finest_level] + np.unique(ids, return_index=True)[1]
     for index, name in ((0, "fine_C"), (1, "fine_D")):
-        M = materials[:, index]
-        scale = np.abs(M).max(axis=(1, 2))
-        asym = np.abs(M - np.swapaxes(M, 1, 2)).max(axis=(1, 2))
-        least = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, 1, 2)))[:, 0]
-        for m in range(len(M)):
-            if asym[m] > 1e-9 * scale[m]:
-                raise ValueError(f"precompute: {name} of finest tet {first_tet[m]} is not symmetric")
-            if index == 0 and not least[m] > 1e-12 * scale[m]:
-                raise ValueError(f"precompute: fine_C of finest tet {first_tet[m]} is not positive definite "
-                                 f"(smallest eigenvalue {least[m]:.3g})")
-            if index == 1 and least[m] < -1e-12 * scale[m]:
-                raise ValueError(f"precompute: fine_D of finest tet {first_tet[m]} is not positive "
-                                 f"semi-definite (smallest eigenvalue {least[m]:.3g})")
+        try:
+            check_spd(materials[:, index], semi=index == 1)
+        except NotSPDError as error:
+            raise ValueError(f"precompute: {name} of finest tet {first_tet[error.index]} {error}") from None
 
 
 def _batches(problems, copies):
@@ -214,18 +205,12 @@ def _batches(problems, copies):
 def _coarse_matrix(problems, stiffness, regulariser, what, definite):
     """Symmetrised coarse 6x6 per sub-problem; ValueError naming the tet when it is not (semi-)definite."""
     out = np.concatenate([linear_homogenize(problems[s], stiffness, regulariser) for s in _batches(problems, 1)])
-    scale = np.abs(out).max(axis=(1, 2))
-    asym = np.abs(out - np.swapaxes(out, 1, 2)).max(axis=(1, 2))
-    out = 0.5 * (out + np.swapaxes(out, 1, 2))
-    least = np.linalg.eigvalsh(out)[:, 0]
-    for problem, a, s, e in zip(problems, asym, scale, least):
-        if not (a <= 1e-6 * s):
-            raise ValueError(f"precompute: tet {problem.tet}: coarse {what} is not symmetric "
-                             f"(asymmetry {a:.3g} of {s:.3g}); the sub-problem is degenerate")
-        if (definite and not e > 1e-10 * s) or (not definite and e < -1e-9 * s):
-            raise ValueError(f"precompute: tet {problem.tet}: coarse {what} is not positive "
-                             f"{'definite' if definite else 'semi-definite'} (smallest eigenvalue {e:.3g})")
-    return out
+    try:
+        check_spd(out, semi=not definite)
+    except NotSPDError as error:
+        raise ValueError(f"precompute: tet {problems[error.index].tet}: coarse {what} {error}; "
+                         "the sub-problem is degenerate") from None
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
 def sample_conditions(problems, stiffness, coarse_C, alphas, linear_tol):

@@ -7,14 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
 from hierarchy.mesh import MeshError, box_mesh, load_surface, voxelized_mesh
 from hierarchy.tree import build_hierarchy, estimate_tet_count
 from sim.scene import Box, MeshFile, Regions, SceneError, Sphere, TetMesh
-
-# Rough bytes per tetrahedron and per vertex of all Taichi fields, for the memory estimate.
-BYTES_PER_TET = 220
-BYTES_PER_VERTEX = 120
-MEMORY_LIMIT_BYTES = 8 * 2 ** 30
 
 
 def level0_mesh(geometry, scene_dir="."):
@@ -41,23 +37,19 @@ def level0_mesh(geometry, scene_dir="."):
     raise SceneError(f"Scene.geometry: unsupported type {type(geometry).__name__}")
 
 
-def estimate_memory(level0_tet_count, levels):
-    """Bytes the fields of a hierarchy will take (vertices are about tets / 5 per level)."""
-    tets = estimate_tet_count(level0_tet_count, levels)
-    return tets * BYTES_PER_TET + tets // 4 * BYTES_PER_VERTEX
-
-
 def build_tree(scene, scene_dir="."):
     """The hierarchy of the scene's body, refusing sizes that would not fit in memory."""
     vertices, tets, surface = level0_mesh(scene.geometry, scene_dir)
-    need = estimate_memory(len(tets), scene.levels.count)
+    element = scene.levels.element
+    need = estimate_memory(len(tets), scene.levels.count, element)
     if need > MEMORY_LIMIT_BYTES:
         raise SceneError(
             f"Levels.count: {scene.levels.count} levels of {len(tets)} level-0 tets make "
             f"{estimate_tet_count(len(tets), scene.levels.count):,} tets, about {need / 2 ** 30:.1f} GiB "
             f"(limit {MEMORY_LIMIT_BYTES / 2 ** 30:.0f} GiB); use fewer levels or a coarser level 0")
     try:
-        return build_hierarchy(vertices, tets, scene.levels.count, surface, name=type(scene.geometry).__name__)
+        return build_hierarchy(vertices, tets, scene.levels.count, surface, name=type(scene.geometry).__name__,
+                               quadratic=element == "quadratic")
     except MeshError as error:
         raise SceneError(f"Scene.geometry: {error}") from None
 

@@ -3,10 +3,14 @@
 Voigt order (xx, yy, zz, yz, xz, xy) with engineering shear strains
 (gamma_yz = 2 E_yz), so stress_voigt = C @ strain_voigt with C symmetric
 positive definite. Kernels only ever see C (and the viscosity D, same convention).
+The Voigt algebra itself (rotations, the SPD check) lives in precompute/voigt.py.
 """
 from dataclasses import dataclass
 
 import numpy as np
+
+# voigt_rotation is re-exported: scene files and tests use the material helpers from here.
+from precompute.voigt import NotSPDError, check_spd, rotate_stiffness, voigt_rotation  # noqa: F401
 
 
 class MaterialError(ValueError):
@@ -54,32 +58,11 @@ def orthotropic_stiffness(Ex, Ey, Ez, nu_xy, nu_yz, nu_xz, G_yz, G_xz, G_xy):
     S[1, 2] = S[2, 1] = -nu_yz / Ey
     S[0, 2] = S[2, 0] = -nu_xz / Ex
     S[3, 3], S[4, 4], S[5, 5] = 1 / G_yz, 1 / G_xz, 1 / G_xy
-    if np.linalg.eigvalsh(S).min() <= 0:
-        raise MaterialError("orthotropic constants are not positive definite (Poisson ratios too large)")
+    try:
+        check_spd(S)
+    except NotSPDError:
+        raise MaterialError("orthotropic constants are not positive definite (Poisson ratios too large)") from None
     return np.linalg.inv(S)
-
-
-def voigt_rotation(R):
-    """6x6 matrix T with stress_voigt' = T stress_voigt for a frame rotation R (3x3).
-
-    The matching strain map (engineering shear) is inv(T).T, so C' = T C T^T.
-    """
-    R = np.asarray(R, dtype=np.float64)
-    pairs = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]
-    T = np.zeros((6, 6))
-    for I, (i, j) in enumerate(pairs):
-        for J, (k, l) in enumerate(pairs):
-            if k == l:
-                T[I, J] = R[i, k] * R[j, l]
-            else:  # symmetric stress: sigma_kl and sigma_lk share one Voigt slot
-                T[I, J] = R[i, k] * R[j, l] + R[i, l] * R[j, k]
-    return T
-
-
-def rotate_stiffness(C, R):
-    """Stiffness of the material whose frame is rotated by R: C'_ijkl = R_ia R_jb R_kc R_ld C_abcd."""
-    T = voigt_rotation(R)
-    return T @ np.asarray(C, dtype=np.float64) @ T.T
 
 
 def rotation_matrix(axis, angle_degrees):
@@ -108,18 +91,14 @@ def isotropic_viscosity(shear_viscosity, bulk_viscosity=0.0):
 
 
 def check_stiffness(C, name="C"):
-    """Raise MaterialError unless C is a symmetric positive-definite 6x6 matrix."""
+    """C as a float64 array; MaterialError unless it is a symmetric positive-definite 6x6 matrix."""
     C = np.asarray(C, dtype=np.float64)
     if C.shape != (6, 6):
         raise MaterialError(f"{name} must be 6x6, got shape {C.shape}")
-    if not np.all(np.isfinite(C)):
-        raise MaterialError(f"{name} contains NaN or infinity")
-    scale = np.abs(C).max()
-    if not np.allclose(C, C.T, rtol=0, atol=1e-9 * scale):
-        raise MaterialError(f"{name} is not symmetric")
-    if np.linalg.eigvalsh(C).min() <= 1e-12 * scale:
-        raise MaterialError(f"{name} is not positive definite (smallest eigenvalue {np.linalg.eigvalsh(C).min():.3g})")
-    return C
+    try:
+        return check_spd(C)
+    except NotSPDError as error:
+        raise MaterialError(f"{name} {error}") from None
 
 
 @dataclass(frozen=True)
@@ -139,8 +118,13 @@ class Material:
         if not self.density > 0:
             raise MaterialError(f"material {self.name!r} density must be positive (kg/m^3), got {self.density}")
         D = np.asarray(self.D, dtype=np.float64)
-        if D.shape != (6, 6) or np.linalg.eigvalsh(0.5 * (D + D.T)).min() < -1e-12 * max(np.abs(D).max(), 1):
-            raise MaterialError(f"material {self.name!r} D must be a symmetric positive semi-definite 6x6")
+        if D.shape != (6, 6):
+            raise MaterialError(f"material {self.name!r} D must be a symmetric positive semi-definite 6x6, "
+                                f"got shape {D.shape}")
+        try:
+            check_spd(D, semi=True)
+        except NotSPDError as error:
+            raise MaterialError(f"material {self.name!r} D {error}") from None
 
     def max_wave_speed(self):
         """Largest elastic wave speed sqrt(lambda_max(C) / rho), m/s (bounds the P-wave speed)."""

@@ -11,10 +11,13 @@ import numpy as np
 import taichi as ti
 
 from precompute import precompute_levels
-from sim.body import body_materials, build_tree, characteristic_lengths, group_sum
+from sim.body import body_materials, build_tree, group_sum
 from sim.scene import SceneError, fixed_mask
-from sim.simulator import Constants, Simulator, SwitchingOptions
+from sim.model import Constants
+from sim.simulator import Simulator, TimeStepping
+from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
+from sim.timestep import stable_dt_per_level
 
 
 @dataclass
@@ -42,20 +45,6 @@ class FrameStats:
             for axis, value in zip("xyz", d):
                 out[f"{name}_d{axis}"] = f"{value:.6e}"
         return out
-
-
-def stable_dt_per_level(tree, C, D, density):
-    """(L,) CFL estimate per level, s: min over its tets of (h / c)(sqrt(1 + z^2) - z),
-    h the smallest altitude, c = sqrt(lambda_max(C) / rho), z = c tau / h the viscous
-    damping ratio of the highest mode with tau = lambda_max(D) / lambda_max(C)."""
-    h = characteristic_lengths(tree)
-    stiffness = np.linalg.eigvalsh(C).max(axis=1)
-    c = np.sqrt(stiffness / density)
-    tau = np.linalg.eigvalsh(0.5 * (D + np.swapaxes(D, 1, 2))).max(axis=1) / stiffness
-    z = c * np.maximum(tau, 0.0) / h
-    dt = h / c * (np.sqrt(1.0 + z * z) - z)
-    per_level = lambda a: np.array([a[tree.tet_level == level].min() for level in range(tree.level_count)])  # noqa: E731
-    return per_level(dt), per_level(h / c)
 
 
 # In the project folder, whatever the working directory.
@@ -114,14 +103,14 @@ class Run:
             if sim_options.dt > limit:
                 raise SceneError(f"Simulation.dt: {sim_options.dt:.3g} s exceeds the stable limit "
                                  f"{limit:.3g} s of level {self.finest_allowed}; use dt <= {limit:.3g} or dt=None")
-        self.switching = SwitchingOptions(max_level=self.finest_allowed, hysteresis=levels.hysteresis,
-                                          coarsen_tol=levels.coarsen_tol, recovery_tol=levels.recovery_tol,
-                                          recovery_floor=levels.recovery_floor)
+        switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
                              ground_height=sim_options.ground_height,
                              ground_friction=sim_options.ground_friction,
-                             initial_velocity=sim_options.initial_velocity)
+                             initial_velocity=sim_options.initial_velocity,
+                             switching=switching, switch_interval=levels.switch_interval,
+                             time_stepping=TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety))
         self.fixed = fixed
         self.wave_speed = materials.max_wave_speed
         self.inverted_frames = 0
@@ -159,29 +148,31 @@ class Run:
     def reset(self):
         start = self.scene.levels.start_level if self.adaptive else self.uniform_level
         self.sim.reset(min(start, self.finest_allowed))
-        self.time = 0.0
         self.frame = 0
-        self.step_count = 0
         self.inverted_frames = 0
-        self.finest_active = self.sim.stats()["finest_active_level"]
+        self._snapshot = None
+
+    @property
+    def time(self):
+        """Simulated time, s."""
+        return self.sim.time
+
+    @property
+    def step_count(self):
+        return self.sim.step_count
+
+    @property
+    def finest_active(self):
+        return self.sim.finest_active_level
 
     def current_dt(self):
         """The scene's dt, or dt_safety x the stable limit of the finest active level (DESIGN 8)."""
-        if self.scene.simulation.dt is not None:
-            return self.scene.simulation.dt
-        return self.scene.simulation.dt_safety * self.level_dt_limit[self.finest_active]
+        return self.sim.time_stepping.dt_for(self.sim.finest_active_level)
 
-    def step(self, dt):
-        """One time step; returns (refinements, coarsenings)."""
-        refined = coarsened = 0
-        if self.adaptive and self.step_count % self.scene.levels.switch_interval == 0:
-            refined, coarsened = self.sim.switch_levels(self.switching)
-            if refined or coarsened:  # only then does the host learn anything new
-                self.finest_active = self.sim.stats()["finest_active_level"]
-        self.sim.step(dt)
-        self.step_count += 1
-        self.time += dt
-        return refined, coarsened
+    def step(self, dt_limit=float("inf")):
+        """One time step no longer than dt_limit (s); returns its SwitchResult."""
+        self._snapshot = None
+        return self.sim.step(dt_limit)
 
     def advance_frame(self):
         """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
@@ -190,10 +181,9 @@ class Run:
         ti.sync()
         start = time.perf_counter()
         while self.time < frame_end - 1e-12:
-            dt = min(self.current_dt(), frame_end - self.time)
-            r, c = self.step(dt)
-            refinements += r
-            coarsenings += c
+            switched = self.step(frame_end - self.time)
+            refinements += switched.refined
+            coarsenings += switched.coarsened
             steps += 1
         ti.sync()
         seconds = time.perf_counter() - start
@@ -202,6 +192,21 @@ class Run:
         return FrameStats(self.frame, self.time, steps, self.current_dt(), seconds / max(steps, 1),
                           refinements, coarsenings, stats["active_per_level"], stats["hanging"],
                           self.probe_displacements())
+
+    def snapshot(self):
+        """The state as of now, read from the device once per frame (sim.simulator.Snapshot)."""
+        if self._snapshot is None:
+            self._snapshot = self.sim.snapshot()
+        return self._snapshot
+
+    def set_positions(self, x):
+        """Positions (N, 3) m (tests and tools); hanging vertices follow."""
+        self.sim.set_positions(x)
+        self._snapshot = None
+
+    def set_velocities(self, v):
+        self.sim.set_velocities(v)
+        self._snapshot = None
 
     def check_health(self, stats):
         """Raise BlowUp with a one-line diagnosis when the run has diverged.
@@ -213,9 +218,8 @@ class Run:
         active tets inverted for INVERTED_FRAMES frames in a row (the inversion
         treatment could not recover).
         """
-        x = self.sim.x.to_numpy()
-        v = self.sim.v.to_numpy()
-        used = self.sim.vertex_used.to_numpy().astype(bool)
+        snap = self.snapshot()
+        x, v, used = snap.x, snap.v, snap.vertex_used
         problem = None
         if not np.all(np.isfinite(x[used])) or not np.all(np.isfinite(v[used])):
             problem = "non-finite positions or velocities"
@@ -237,16 +241,16 @@ class Run:
 
     def deformation_speed(self, v=None):
         """Largest speed of an active tet's vertex relative to the mean velocity of its four, m/s."""
-        v = self.sim.v.to_numpy() if v is None else v
-        active = np.flatnonzero(self.sim.tet_active.to_numpy())
+        v = self.snapshot().v if v is None else v
+        active = np.flatnonzero(self.snapshot().tet_active)
         corners = v[self.tree.tet_vertices[active]]
         relative = corners - corners.mean(axis=1, keepdims=True)
         return float(np.sqrt(np.max(np.sum(relative ** 2, axis=2), initial=0.0)))
 
     def inverted_fraction(self, x=None):
         """Fraction of the active tets with det F <= 0."""
-        x = self.sim.x.to_numpy() if x is None else x
-        active = np.flatnonzero(self.sim.tet_active.to_numpy())
+        x = self.snapshot().x if x is None else x
+        active = np.flatnonzero(self.snapshot().tet_active)
         corners = x[self.tree.tet_vertices[active]]
         Ds = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 0]], axis=2)
         return float(np.mean(np.linalg.det(Ds) <= 0)) if len(active) else 0.0
@@ -255,7 +259,7 @@ class Run:
         """Mean displacement (3,) of each probe's level-0 vertices, m."""
         if not self.probe_vertices:
             return {}
-        x = self.sim.x.to_numpy()
+        x = self.snapshot().x
         rest = self.tree.vertex_rest
         return {name: (x[ids] - rest[ids]).mean(axis=0) for name, ids in self.probe_vertices.items()}
 
@@ -266,17 +270,16 @@ class Run:
         Voxelized bodies show their embedded original surface; others the closed
         surface of the active set. Returns (positions, triangles, tet_per_vertex).
         """
-        x = self.sim.x.to_numpy()
-        active = self.sim.tet_active.to_numpy().astype(bool)
+        snap = self.snapshot()
+        x, active = snap.x, snap.tet_active
         if self.tree.surface is not None:
-            positions, tet = embedded_positions(self.tree.surface, self.tree.tet_vertices, active, x)
+            positions, tet = embedded_positions(self.tree, active, x)
             return positions, self.tree.surface.faces, tet
-        needed = (self.sim.vertex_used.to_numpy() | self.sim.vertex_hanging.to_numpy()).astype(bool)
-        tris, source = self.surface_builder.triangles(active, needed)
+        tris, source = self.surface_builder.triangles(active, snap.vertex_needed)
         # one vertex per triangle corner so each face carries its own tet's colour
         return x[tris.reshape(-1)], np.arange(3 * len(tris)).reshape(-1, 3), np.repeat(source, 3)
 
     def tet_strain_magnitude(self):
         """(T,) Frobenius norm of each tet's Green strain tensor (last force pass)."""
-        e = self.sim.tet_strain.to_numpy()
+        e = self.sim.state.tet_strain.to_numpy()
         return np.sqrt(np.sum(e[:, :3] ** 2, axis=1) + 0.5 * np.sum(e[:, 3:] ** 2, axis=1))

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
 from sim.materials import Material
 
 
@@ -177,11 +178,17 @@ class Simulation:
         _require(lambda: 0 <= self.ground_friction <= 1, "Simulation.ground_friction", "must lie in [0, 1]")
 
 
+ELEMENTS = ("linear", "quadratic")
+
+
 @dataclass(frozen=True)
 class Levels:
     """The hierarchy and the level switching (paper sections 4 and 5).
 
-    count: number of levels in the hierarchy (level 0 is the scene's mesh);
+    count: number of element levels in the hierarchy (level 0 is the scene's mesh);
+    element: "linear" (4-node tets, the paper's method) or "quadratic" (10-node tets on the
+        same tree, accurate in bending with few elements across; DESIGN.md 3.1); quadratic
+        elements run in uniform mode for now;
     mode: "adaptive" (switch locally) or "uniform" (every tet of ``uniform_level`` active);
     uniform_level: level used in uniform mode, None = finest;
     start_level: level active at the start in adaptive mode;
@@ -196,6 +203,7 @@ class Levels:
     switch_interval: steps between level-switching passes (strains change little in one step).
     """
     count: int = 3
+    element: str = "linear"
     mode: str = "adaptive"
     uniform_level: int | None = None
     start_level: int = 0
@@ -213,6 +221,11 @@ class Levels:
                  f"an integer in 1..8 expected, got {self.count}")
         _require(lambda: self.mode in ("adaptive", "uniform"), "Levels.mode",
                  f"'adaptive' or 'uniform' expected, got {self.mode!r}")
+        _require(lambda: self.element in ELEMENTS, "Levels.element",
+                 f"{' or '.join(repr(e) for e in ELEMENTS)} expected, got {self.element!r}")
+        _require(lambda: self.element == "linear" or self.mode == "uniform", "Levels.element",
+                 "quadratic elements run in uniform mode only so far (level switching of quadratic "
+                 "elements is not implemented yet); set mode='uniform' (--mode uniform) or element='linear'")
         for name in ("uniform_level", "max_level"):
             value = getattr(self, name)
             _require(lambda: value is None or 0 <= value < self.count, f"Levels.{name}",
@@ -286,7 +299,6 @@ class Scene:
             _require(lambda: np.isfinite(m.density) and np.all(np.isfinite(m.C)) and np.all(np.isfinite(m.D)),
                      "Scene.material", f"material {m.name!r}: density, C and D must be finite")
         if isinstance(self.geometry, Box):  # refuse before box_mesh builds a level 0 that cannot fit
-            from sim.body import MEMORY_LIMIT_BYTES, estimate_memory  # here: sim.body imports this module
             tets = (6 if self.geometry.cube_split == "kuhn" else 5) * math.prod(int(c) for c in self.geometry.cells)
             need = estimate_memory(tets, 1)  # too many levels of a level 0 that fits: build_tree says so
             _require(lambda: need <= MEMORY_LIMIT_BYTES, "Box.cells",

@@ -7,30 +7,18 @@ shares their vertices: the triangle mesh is closed, without T-junctions.
 import numpy as np
 
 from hierarchy.tree import TET_FACES
+from sim.elements.shape import shape_values
 
 
 class SurfaceBuilder:
-    """Static lookups for one tree: which vertex is the midpoint of which edge."""
+    """The surface of one tree's active set; the tree knows which vertex is the midpoint of which edge."""
 
     def __init__(self, tree):
         self.tree = tree
-        n = tree.vertex_count
-        edge = tree.vertex_parent_edge.astype(np.int64)
-        has_parent = edge[:, 0] >= 0
-        lo, hi = np.minimum(edge[:, 0], edge[:, 1]), np.maximum(edge[:, 0], edge[:, 1])
-        keys = lo[has_parent] * n + hi[has_parent]
-        order = np.argsort(keys)
-        self._edge_keys = keys[order]
-        self._edge_midpoint = np.flatnonzero(has_parent)[order]
-        self._n = n
 
     def midpoints(self, a, b):
         """Midpoint vertex of each edge (a, b), or -1 where the edge is never refined."""
-        if len(self._edge_keys) == 0:  # a one-level tree refines nothing
-            return np.full(len(a), -1)
-        keys = np.minimum(a, b).astype(np.int64) * self._n + np.maximum(a, b)
-        pos = np.minimum(np.searchsorted(self._edge_keys, keys), len(self._edge_keys) - 1)
-        return np.where(self._edge_keys[pos] == keys, self._edge_midpoint[pos], -1)
+        return self.tree.edge_midpoints(a, b)
 
     def triangles(self, active, needed):
         """Closed surface of the active set.
@@ -86,14 +74,18 @@ def _split_pattern(tris, m, bits):
     return [np.stack(t, axis=1) for t in ((v[0], mm[2], mm[1]), (mm[2], v[1], v[2]), (mm[1], mm[2], v[2]))]
 
 
-def embedded_positions(surface, tet_vertices, active, x):
-    """Positions (M, 3) of an embedded surface: each vertex follows the active tet that holds it.
+def embedded_positions(tree, active, x):
+    """Positions (M, 3) of the tree's embedded surface: each vertex follows the active tet that
+    holds it, by the tet's shape functions (affine for linear, quadratic for quadratic tets).
 
-    surface: hierarchy.tree.EmbeddedSurface; tet_vertices (T, 4); active (T,) bool;
-    x (N, 3) vertex positions. Returns the positions and the active tet of each vertex.
+    active: (T,) bool; x: (N, 3) vertex positions. Returns the positions and the active tet
+    of each surface vertex.
     """
+    surface = tree.surface
     rows = np.arange(len(surface.vertices))
     level_used = np.argmax(active[surface.tet], axis=0)  # exactly one level is active on each path
     tet = surface.tet[level_used, rows]
     bary = surface.bary[level_used, rows]
-    return np.einsum("mk,mkd->md", bary, x[tet_vertices[tet]]), tet
+    if tree.quadratic:
+        return np.einsum("mk,mkd->md", shape_values(bary), x[tree.tet_nodes[tet]]), tet
+    return np.einsum("mk,mkd->md", bary, x[tree.tet_vertices[tet]]), tet

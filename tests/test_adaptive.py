@@ -12,7 +12,9 @@ import taichi as ti
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from sim.materials import isotropic_stiffness
-from sim.simulator import Constants, Simulator, SwitchingOptions
+from sim.model import Constants
+from sim.simulator import Simulator
+from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder
 
 LEVELS = 3
@@ -73,14 +75,14 @@ def assert_cut(tree, active):
 
 
 def momentum(sim):
-    m, v = sim.vertex_mass.to_numpy(), sim.v.to_numpy()
-    dof = (sim.vertex_used.to_numpy() == 1) & (sim.vertex_hanging.to_numpy() == 0)
+    m, v = sim.active.vertex_mass.to_numpy(), sim.state.v.to_numpy()
+    dof = (sim.active.vertex_used.to_numpy() == 1) & (sim.active.vertex_hanging.to_numpy() == 0)
     return (m[dof, None] * v[dof]).sum(axis=0)
 
 
 def assert_hanging_on_midpoints(tree, sim):
-    hanging = np.flatnonzero(sim.vertex_hanging.to_numpy())
-    x = sim.x.to_numpy()
+    hanging = np.flatnonzero(sim.active.vertex_hanging.to_numpy())
+    x = sim.state.x.to_numpy()
     a, b = tree.vertex_parent_edge[hanging, 0], tree.vertex_parent_edge[hanging, 1]
     gap = np.abs(x[hanging] - 0.5 * (x[a] + x[b])).max(initial=0.0)
     assert gap < 1e-12, f"hanging vertex off its parent edge midpoint by {gap}"
@@ -104,9 +106,9 @@ def test_random_run_keeps_cut_mass_momentum_and_midpoints(tree, free_sim):
     condition (iii) keeps that difference small)."""
     sim = free_sim
     sim.reset(0)
-    sim.v.from_numpy(random_velocities(tree, 1, 0.5))
+    sim.state.v.from_numpy(random_velocities(tree, 1, 0.5))
     body_mass = RHO * tree.tet_rest_volume[tree.tet_level == 0].sum()
-    scale = body_mass * np.abs(sim.v.to_numpy()).max()
+    scale = body_mass * np.abs(sim.state.v.to_numpy()).max()
     options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.5, recovery_tol=None)
     dt = stable_dt(tree)
     refinements = coarsenings = 0
@@ -115,14 +117,14 @@ def test_random_run_keeps_cut_mass_momentum_and_midpoints(tree, free_sim):
         r, c = sim.switch_levels(options)
         after = momentum(sim)
         if r or c:
-            assert_cut(tree, sim.tet_active.to_numpy().astype(bool))
-            assert sim.vertex_mass.to_numpy().sum() == pytest.approx(body_mass, rel=1e-12)
+            assert_cut(tree, sim.state.tet_active.to_numpy().astype(bool))
+            assert sim.active.vertex_mass.to_numpy().sum() == pytest.approx(body_mass, rel=1e-12)
             assert_hanging_on_midpoints(tree, sim)
             tolerance = 1e-12 * scale if c == 0 else 0.02 * scale
             assert np.abs(after - before).max() <= tolerance, (r, c, before, after)
         refinements += r
         coarsenings += c
-        sim.step(dt)
+        sim.advance(dt)
         assert_hanging_on_midpoints(tree, sim)
     assert refinements > 0 and coarsenings > 0, "the run must exercise both kinds of switch"
 
@@ -131,12 +133,12 @@ def test_refinement_only_conserves_momentum_exactly(tree, free_sim):
     """Refining from level 0 to 1 to 2 under a random velocity field: momentum identical to round-off."""
     sim = free_sim
     sim.reset(0)
-    sim.v.from_numpy(random_velocities(tree, 2, 1.0))
-    sim.step(stable_dt(tree))
+    sim.state.v.from_numpy(random_velocities(tree, 2, 1.0))
+    sim.advance(stable_dt(tree))
     p0 = momentum(sim)
     strain_always_fails = SwitchingOptions(max_level=LEVELS - 1, hysteresis=1e-9, coarsen_tol=1e-9)
     # an empty range makes every coarse tet fail its condition; the tiny hysteresis blocks coarsening
-    sim.constants_upper.from_numpy(np.full((sim.constants_upper.shape[0], 6), -1.0))
+    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))
     try:
         for _ in range(2):
             r, c = sim.switch_levels(strain_always_fails)
@@ -149,8 +151,8 @@ def test_refinement_only_conserves_momentum_exactly(tree, free_sim):
 
 def reset_ranges(tree, sim):
     constants = make_constants(tree)
-    sim.constants_lower.from_numpy(constants.lower)
-    sim.constants_upper.from_numpy(constants.upper)
+    sim.model.constants_lower.from_numpy(constants.lower)
+    sim.model.constants_upper.from_numpy(constants.upper)
 
 
 def test_surface_is_closed_with_mixed_levels(tree, free_sim):
@@ -171,7 +173,7 @@ def test_surface_is_closed_with_mixed_levels(tree, free_sim):
     sim.reset(0)
     sim.set_active(active)
     assert sim.stats()["hanging"] > 0
-    needed = (sim.vertex_used.to_numpy() | sim.vertex_hanging.to_numpy()).astype(bool)
+    needed = (sim.active.vertex_used.to_numpy() | sim.active.vertex_hanging.to_numpy()).astype(bool)
     tris, _ = SurfaceBuilder(tree).triangles(active, needed)
     edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
@@ -190,25 +192,25 @@ def test_always_refine_matches_uniform_finest(tree, free_sim):
     dt = stable_dt(tree)
     never_coarsen = SwitchingOptions(max_level=LEVELS - 1, hysteresis=1e-9, coarsen_tol=1e-9)
     sim.reset(0)
-    sim.v.from_numpy(random_velocities(tree, 3, 0.3))
-    sim.constants_upper.from_numpy(np.full((sim.constants_upper.shape[0], 6), -1.0))  # zero strain fails
+    sim.state.v.from_numpy(random_velocities(tree, 3, 0.3))
+    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))  # zero strain fails
     try:
         sim.switch_levels(never_coarsen)
         sim.switch_levels(never_coarsen)
         assert sim.stats()["active_per_level"][-1] == tree.level_tet_count[-1]
-        start_velocity = sim.v.to_numpy()
+        start_velocity = sim.state.v.to_numpy()
         for _ in range(200):
             assert sim.switch_levels(never_coarsen) == (0, 0)
-            sim.step(dt)
-        adaptive = sim.x.to_numpy()
+            sim.advance(dt)
+        adaptive = sim.state.x.to_numpy()
     finally:
         reset_ranges(tree, sim)
     sim.reset(LEVELS - 1)
-    sim.v.from_numpy(start_velocity)
+    sim.state.v.from_numpy(start_velocity)
     for _ in range(200):
-        sim.step(dt)
-    uniform = sim.x.to_numpy()
-    used = sim.vertex_used.to_numpy().astype(bool)
+        sim.advance(dt)
+    uniform = sim.state.x.to_numpy()
+    used = sim.active.vertex_used.to_numpy().astype(bool)
     moved = np.abs(uniform[used] - tree.vertex_rest[used]).max()
     assert moved > 1e-3, "the run must actually move"
     np.testing.assert_allclose(adaptive[used], uniform[used], rtol=0, atol=1e-12)
@@ -223,13 +225,13 @@ def test_rest_never_switches(tree, free_sim):
     sim.reset(0)
     for _ in range(50):
         assert sim.switch_levels(options) == (0, 0)
-        sim.step(dt)
+        sim.advance(dt)
     sim.reset(LEVELS - 1)
-    sim.element_forces()  # strains of the active set
+    sim.compute_forces()  # strains of the active set
     history = []
     for _ in range(50):
         history.append(sim.switch_levels(options))
-        sim.step(dt)
+        sim.advance(dt)
     assert history[0][1] > 0 and sum(r for r, _ in history) == 0
     assert sim.stats()["active_per_level"] == [tree.level_tet_count[0], 0, 0]
     assert all(h == (0, 0) for h in history[2:])
@@ -246,9 +248,9 @@ def test_constant_load_settles_and_refines_locally(tree, cantilever_sim):
     switches = []
     for step in range(6000):
         switches.append(sum(sim.switch_levels(options)))
-        sim.step(dt)
+        sim.advance(dt)
     assert sum(switches[-300:]) == 0, f"still switching: {sum(switches[-300:])} in the last 300 steps"
-    active = sim.tet_active.to_numpy().astype(bool)
+    active = sim.state.tet_active.to_numpy().astype(bool)
     centroid_x = tree.vertex_rest[tree.tet_vertices].mean(axis=1)[:, 0]
     root = active & (centroid_x < 0.25)
     tip = active & (centroid_x > 0.75)

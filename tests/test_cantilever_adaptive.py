@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from main import load_scene
+from sim.loading import load_scene
 from sim.runner import Run
 
 FRAMES = 15  # half a second: the first downswing of the tip

@@ -14,6 +14,7 @@ import pytest
 
 import main
 import sim.body
+from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
 from sim.materials import isotropic
 from sim.scene import Box, Levels, Scene, SceneError
 
@@ -175,7 +176,7 @@ def test_hierarchy_size_is_refused_before_allocating(monkeypatch):
     with pytest.raises(SceneError, match=r"Levels.count: 8 levels of 192 level-0 tets"):
         sim.body.build_tree(scene)
     assert time.perf_counter() - start < 5.0
-    assert sim.body.estimate_memory(192, 8) > sim.body.MEMORY_LIMIT_BYTES > sim.body.estimate_memory(192, 3)
+    assert estimate_memory(192, 8) > MEMORY_LIMIT_BYTES > estimate_memory(192, 3)
 
 
 # ------------------------------------------------------------------ command-line mistakes

@@ -34,7 +34,8 @@ from hierarchy.tree import build_hierarchy
 from sim.elements import SIGMA_MIN, takes_svd_path
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix, voigt_rotation)
-from sim.simulator import Constants, Simulator
+from sim.model import Constants
+from sim.simulator import Simulator
 
 ROUNDOFF = 1e-11
 FD_REL = 1e-7
@@ -113,15 +114,15 @@ def make_constants(C_per_tet, D_per_tet):
 
 
 def set_state(sim, x, v=None):
-    sim.x.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
-    sim.v.from_numpy(np.zeros_like(x) if v is None else np.ascontiguousarray(v, dtype=np.float64))
+    sim.state.x.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
+    sim.state.v.from_numpy(np.zeros_like(x) if v is None else np.ascontiguousarray(v, dtype=np.float64))
 
 
 def forces_at(sim, x, v=None):
     """(N, 3) element forces (elastic + viscous) at positions x and velocities v (default 0)."""
     set_state(sim, x, v)
-    sim.element_forces()
-    return sim.f.to_numpy()
+    sim.compute_forces()
+    return sim.forces.f.to_numpy()
 
 
 def set_material(sim, C, D):
@@ -130,10 +131,10 @@ def set_material(sim, C, D):
     Writes the model's single constants row directly, so one compiled Simulator can
     be reused for several materials (kernels read the fields, nothing is baked in).
     """
-    assert sim.constants_C.shape == (1,), "set_material needs a body with one constants row"
-    sim.constants_C.from_numpy(np.asarray(C, dtype=np.float64)[None])
-    sim.constants_D.from_numpy(np.asarray(D, dtype=np.float64)[None])
-    sim.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(C).max()]))
+    assert sim.model.constants_C.shape == (1,), "set_material needs a body with one constants row"
+    sim.model.constants_C.from_numpy(np.asarray(C, dtype=np.float64)[None])
+    sim.model.constants_D.from_numpy(np.asarray(D, dtype=np.float64)[None])
+    sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(C).max()]))
 
 
 # ---------------------------------------------------------------------------
@@ -271,7 +272,7 @@ def test_rigid_motions_give_zero_strain_and_force(random_tets):
         w = rng.standard_normal(3)
         for v in (None, np.cross(w, x - x.mean(axis=0))):
             f = forces_at(sim, x, v)
-            strain = sim.tet_strain.to_numpy()
+            strain = sim.state.tet_strain.to_numpy()
             assert np.abs(strain).max() < ROUNDOFF, f"strain under rigid motion:\n{strain}"
             assert np.abs(f).max() < ROUNDOFF * scale, f"forces under rigid motion (scale {scale:.3g} N):\n{f}"
 
@@ -293,7 +294,7 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
         det = np.linalg.det(F)
         assert det.min() > 0 and (squeeze == 1.0 or takes_svd_path(F).all())
         f = forces_at(sim, x, v)
-        strain = sim.tet_strain.to_numpy()
+        strain = sim.state.tet_strain.to_numpy()
         scale = np.abs(f).max()
         assert scale > 1e-3  # a genuinely strained state
         for _ in range(3):
@@ -301,7 +302,7 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
             f_rot = forces_at(sim, x @ R.T + t, v @ R.T)
             assert np.abs(f_rot - f @ R.T).max() < ROUNDOFF * scale, (
                 f"rotated forces (squeeze {squeeze}):\n{f_rot}\nexpected R f:\n{f @ R.T}")
-            assert np.abs(sim.tet_strain.to_numpy() - strain).max() < ROUNDOFF
+            assert np.abs(sim.state.tet_strain.to_numpy() - strain).max() < ROUNDOFF
 
 
 # ---------------------------------------------------------------------------
@@ -350,7 +351,7 @@ def test_forces_are_minus_energy_gradient(random_tets, group, kind):
             for sign in (1.0, -1.0):
                 xp = x.copy()
                 xp[i, k] += sign * FD_STEP
-                sim.x.from_numpy(xp)
+                sim.state.x.from_numpy(xp)
                 energies.append(sim.elastic_energy())
             fd[a, k] = -(energies[0] - energies[1]) / (2 * FD_STEP)
     scale = np.abs(fd).max()
@@ -375,7 +376,7 @@ def test_simple_shear_voigt_strain_and_energy(random_tets, gamma):
     F[0, 1] = gamma
     forces_at(sim, body.tree.vertex_rest @ F.T)
     e = np.array([0.0, gamma**2 / 2, 0.0, 0.0, 0.0, gamma])
-    strain = sim.tet_strain.to_numpy()
+    strain = sim.state.tet_strain.to_numpy()
     assert np.abs(strain - e).max() < ROUNDOFF * gamma, f"stored strain:\n{strain}\nexpected {e}"
     for group, tets in body.groups.items():
         activate(body, tets)
@@ -425,7 +426,7 @@ def test_uniaxial_patch_test_on_box(box):
     e = np.linalg.solve(C, [sigma, 0, 0, 0, 0, 0])
     stretch = np.sqrt(1 + 2 * e[:3])
     f = forces_at(sim, X * stretch)
-    strain = sim.tet_strain.to_numpy()
+    strain = sim.state.tet_strain.to_numpy()
     np.testing.assert_allclose(strain, np.broadcast_to(e, strain.shape), rtol=0, atol=ROUNDOFF)
 
     Lx, Ly, Lz = BOX_SIZE
@@ -513,11 +514,11 @@ def test_free_run_conserves_momentum(box, viscous):
     spin *= 0.5 / (steps * dt) / np.linalg.norm(spin)
     v0 = 0.01 * c * rng.standard_normal(X.shape) + np.cross(spin, X - X.mean(axis=0))
     set_state(sim, X, v0)
-    m = sim.vertex_mass.to_numpy()
+    m = sim.active.vertex_mass.to_numpy()
     assert m.sum() == pytest.approx(BOX_RHO * np.prod(BOX_SIZE), rel=ROUNDOFF)
 
     def momenta():
-        x, v = sim.x.to_numpy(), sim.v.to_numpy()
+        x, v = sim.state.x.to_numpy(), sim.state.v.to_numpy()
         return (m[:, None] * v).sum(axis=0), (m[:, None] * np.cross(x, v)).sum(axis=0)
 
     def total_energy():
@@ -528,9 +529,9 @@ def test_free_run_conserves_momentum(box, viscous):
     P_scale = (m * np.linalg.norm(v0, axis=1)).sum()
     energies = []
     for _ in range(steps):
-        sim.step(dt)
+        sim.advance(dt)
         energies.append(total_energy())
-    x, v = sim.x.to_numpy(), sim.v.to_numpy()
+    x, v = sim.state.x.to_numpy(), sim.state.v.to_numpy()
     assert np.all(np.isfinite(x)) and np.all(np.isfinite(v))
     L_scale = (m * np.linalg.norm(x, axis=1) * np.linalg.norm(v0, axis=1)).sum()
     P1, L1 = momenta()
@@ -606,9 +607,9 @@ def cantilever(taichi_f64):
         history, steps = [], 0
         while steps < max_steps:
             for _ in range(chunk):
-                sim.step(dt)
+                sim.advance(dt)
             steps += chunk
-            x = sim.x.to_numpy()
+            x = sim.state.x.to_numpy()
             history.append(-(x[tip, 1] - X[tip, 1]).mean())
             # two quiet chunks in a row: one alone can be a turning point of an
             # underdamped coarse level (stiffer than the beam, so 2 omega_1 is below critical)
@@ -707,21 +708,21 @@ def test_inverted_element_recovers(random_tets, group):
     edge = np.linalg.norm(X[ids][:, None] - X[ids][None], axis=2).max()
     dets = []
     for step in range(INVERSION_STEPS):
-        sim.step(body.dt)
+        sim.advance(body.dt)
         if step < 50 or step % 50 == 49:
-            dets.append(np.linalg.det(deformation_gradients(body.tree, sim.x.to_numpy(), [tet]))[0])
+            dets.append(np.linalg.det(deformation_gradients(body.tree, sim.state.x.to_numpy(), [tet]))[0])
     dets = np.array(dets)
     assert np.all(np.isfinite(dets)), dets
     assert dets[:20].max() > 0, f"still inverted after 20 steps: det F per step {dets[:20]}"
     recovered = np.argmax(dets > 0)
     assert dets[recovered:].min() > 0, f"inverted again: det F {dets}"
-    x_end = sim.x.to_numpy()[ids]
+    x_end = sim.state.x.to_numpy()[ids]
     assert np.all(np.isfinite(x_end))
     centre = x_end.mean(axis=0)
     assert np.linalg.norm(centre - x[ids].mean(axis=0)) < ROUNDOFF * edge
     assert np.linalg.norm(x_end - centre, axis=1).max() < 2 * edge
-    sim.element_forces()
-    strain = sim.tet_strain.to_numpy()[tet]
+    sim.compute_forces()
+    strain = sim.state.tet_strain.to_numpy()[tet]
     assert np.abs(strain).max() < 1e-2, strain
 
 
@@ -741,11 +742,11 @@ def test_inversion_recovery_conserves_momentum(random_tets, group):
     diagonal in the singular basis; xfail (strict) for anisotropic C, see the marker."""
     body, sim = random_tets, random_tets.sim
     tet, ids, _ = invert_one_tet(body, group)
-    m = sim.vertex_mass.to_numpy()[ids]
+    m = sim.active.vertex_mass.to_numpy()[ids]
     momenta, scale = [], 0.0
     for _ in range(30):
-        sim.step(body.dt)
-        x, v = sim.x.to_numpy()[ids], sim.v.to_numpy()[ids]
+        sim.advance(body.dt)
+        x, v = sim.state.x.to_numpy()[ids], sim.state.v.to_numpy()[ids]
         r = x - (m[:, None] * x).sum(axis=0) / m.sum()
         momenta.append(np.concatenate([(m[:, None] * v).sum(axis=0), (m[:, None] * np.cross(r, v)).sum(axis=0)]))
         scale = max(scale, (m * np.linalg.norm(r, axis=1) * np.linalg.norm(v, axis=1)).sum())

@@ -22,12 +22,13 @@ import time
 import numpy as np
 import pytest
 
-import main
 from hierarchy.mesh import MeshError, box_mesh
 from hierarchy.tree import build_hierarchy, validate_tet_mesh
 from sim.body import body_materials, build_tree
+from sim.loading import UserError, load_scene
 from sim.materials import MaterialError, anisotropic, isotropic, orthotropic
-from sim.runner import prepare_body, stable_dt_per_level
+from sim.runner import prepare_body
+from sim.timestep import stable_dt_per_level
 from sim.scene import Box, Levels, Regions, Scene, SceneError, Simulation, Sphere, TetMesh, fixed_mask
 
 SEED = 9
@@ -379,7 +380,7 @@ def classify(build):
     try:
         build()
         outcome, message = "built", ""
-    except (*CLEAN, main.UserError) as error:
+    except (*CLEAN, UserError) as error:
         outcome, message = type(error).__name__, str(error)
     except Exception as error:  # noqa: BLE001 - what the test is looking for
         outcome, message = f"ESCAPED {type(error).__name__}", f"{type(error).__name__}: {error}"
@@ -397,7 +398,7 @@ def test_fuzz_inputs_build_or_fail_cleanly(tmp_path, capsys):
     for name, body in LOADER_SCENES.items():
         path = tmp_path / f"{name.replace(' ', '_')}.py"
         path.write_text(LOADER_HEADER + body + "\n")
-        results.append(("loader", f"loader: {name}", "error", *classify(lambda p=str(path): main.load_scene(p))))
+        results.append(("loader", f"loader: {name}", "error", *classify(lambda p=str(path): load_scene(p))))
 
     problems = []
     for group, description, expected, outcome, message, seconds in results:

@@ -19,6 +19,7 @@ from hierarchy.tree import build_hierarchy
 from precompute import plot_curves, precompute_levels, relax_subproblem
 from precompute import fem
 from precompute.solve import BASES
+from precompute.voigt import SPD_TOL, NotSPDError, check_spd
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix)
 
@@ -410,6 +411,29 @@ def test_degenerate_input_raises(cube_tree, cube_inputs):
         precompute_levels(cube_tree, fine_C, fine_D, linear_tol=0.0, cache_dir=None, log=quiet)
     with pytest.raises(ValueError, match="samples"):
         precompute_levels(cube_tree, fine_C, fine_D, samples=1, cache_dir=None, log=quiet)
+
+
+def test_one_spd_check_separates_roundoff_from_defects():
+    """check_spd (used for scene materials and precompute alike) accepts defects far below SPD_TOL
+    of the largest entry (float64 roundoff) and refuses ones above it, naming the matrix of a stack."""
+    C = isotropic_stiffness(1e6, 0.3)
+    scale = np.abs(C).max()
+    nudge = np.zeros((6, 6))
+    nudge[0, 1] = scale
+    check_spd(C + 1e-3 * SPD_TOL * nudge)
+    with pytest.raises(NotSPDError, match="not symmetric"):
+        check_spd(C + 10 * SPD_TOL * nudge)
+    stack = np.stack([C, C, C - np.eye(6) * np.linalg.eigvalsh(C).min()])  # the last one is singular
+    with pytest.raises(NotSPDError, match="not positive definite") as error:
+        check_spd(stack)
+    assert error.value.index == 2
+    check_spd(isotropic_viscosity(1.0), semi=True)  # shear-only viscosity: PSD, not PD
+    with pytest.raises(NotSPDError, match="not positive definite"):
+        check_spd(isotropic_viscosity(1.0))
+    with pytest.raises(NotSPDError, match="semi-definite"):
+        check_spd(-isotropic_viscosity(1.0), semi=True)
+    with pytest.raises(NotSPDError, match="NaN"):
+        check_spd(np.full((6, 6), np.nan))
 
 
 def test_curves_and_plot(tmp_path, cube_tree, cube_inputs):

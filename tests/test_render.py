@@ -199,7 +199,7 @@ def test_ggui_grows_its_buffers_for_bigger_frames(viewers, pictures):
     _, _, coarse_mask = pictures("ggui")
     viewer = viewers("ggui")
     fine = box_surface(cells=(40, 10, 10))
-    assert 3 * fine.triangle_count > len(viewer._body.data)
+    assert 3 * fine.triangle_count > viewer.body_capacity
     mask = foreground(viewer.render(fine), viewer.render(without_body(fine)))
     assert iou(mask, coarse_mask) > 0.97
 

@@ -54,7 +54,7 @@ import main  # noqa: E402
 from sim.runner import Run  # noqa: E402
 
 runs = []
-plain_init, plain_dt = Run.__init__, Run.current_dt
+plain_init = Run.__init__
 if os.environ.get("ROBUST_CACHE_DIR"):  # the precompute cache in the test's folder, not the project's
     import sim.runner
 
@@ -71,11 +71,23 @@ Run.__init__ = init
 
 unstable_from = int(os.environ.get("ROBUST_UNSTABLE_FROM_FRAME", "0"))
 if unstable_from:
-    def current_dt(self):
-        # from that frame on, 4x the scene's step (1.6x the stable limit): a genuine explicit instability
-        return plain_dt(self) * (4.0 if self.frame >= unstable_from - 1 else 1.0)
+    import dataclasses
 
-    Run.current_dt = current_dt
+    from sim.simulator import TimeStepping
+
+    @dataclasses.dataclass(frozen=True)
+    class UnstableStepping(TimeStepping):
+        def dt_for(self, finest_level):  # 4x the scene's step (1.6x the stable limit)
+            return 4.0 * super().dt_for(finest_level)
+
+    plain_advance = Run.advance_frame
+
+    def advance_frame(self):
+        if self.frame == unstable_from - 1:  # from that frame on: a genuine explicit instability
+            self.sim.time_stepping = UnstableStepping(**vars(self.sim.time_stepping))
+        return plain_advance(self)
+
+    Run.advance_frame = advance_frame
 
 if os.environ.get("ROBUST_SLOW_CACHE_SAVE"):
     def savez(stream, **arrays):  # the cache write starts, then takes "forever": SIGINT lands in it
@@ -88,7 +100,7 @@ if os.environ.get("ROBUST_SLOW_CACHE_SAVE"):
 
 status = main.main(sys.argv[2:])
 if os.environ.get("ROBUST_DUMP") and runs:
-    np.save(os.environ["ROBUST_DUMP"], np.concatenate([runs[-1].sim.x.to_numpy(), runs[-1].sim.v.to_numpy()]))
+    np.save(os.environ["ROBUST_DUMP"], np.concatenate([runs[-1].snapshot().x, runs[-1].snapshot().v]))
 sys.exit(status)
 '''
 
@@ -235,8 +247,8 @@ def ball(taichi_f32, tmp_path_factory):
 
 def jacobians(run):
     """det F of every active tet."""
-    x = run.sim.x.to_numpy()
-    active = np.flatnonzero(run.sim.tet_active.to_numpy())
+    x = run.sim.state.x.to_numpy()
+    active = np.flatnonzero(run.sim.state.tet_active.to_numpy())
     c = x[run.tree.tet_vertices[active]]
     Ds = np.stack([c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], c[:, 3] - c[:, 0]], axis=2)
     return np.linalg.det(Ds @ run.tree.tet_Dm_inv[active])
@@ -244,7 +256,7 @@ def jacobians(run):
 
 def assert_cut(run):
     """Exactly one active tet on every root-to-leaf path."""
-    tree, active = run.tree, run.sim.tet_active.to_numpy().astype(bool)
+    tree, active = run.tree, run.sim.state.tet_active.to_numpy().astype(bool)
     t = np.arange(tree.level_tet_start[-1], tree.tet_count)
     hits = np.zeros(len(t), dtype=int)
     for _ in range(tree.level_count):
@@ -254,11 +266,17 @@ def assert_cut(run):
 
 
 def set_positions(run, x):
-    run.sim.x.from_numpy(np.ascontiguousarray(x, dtype=run.sim.x.to_numpy().dtype))
+    run.set_positions(x)
 
 
 def set_velocities(run, v):
-    run.sim.v.from_numpy(np.ascontiguousarray(v, dtype=run.sim.v.to_numpy().dtype))
+    run.set_velocities(v)
+
+
+def last_degree_of_freedom(run):
+    """The highest-numbered used vertex that does not hang (a hanging one follows its masters)."""
+    snap = run.snapshot()
+    return np.flatnonzero(snap.vertex_used & ~snap.vertex_hanging)[-1]
 
 
 # ------------------------------------------------------------------ check_health, each branch
@@ -281,8 +299,8 @@ def test_health_check_catches_each_kind_of_divergence(cantilever):
     run.reset()
     stats = run.advance_frame()
     run.check_health(stats)
-    v = run.sim.v.to_numpy()
-    v[np.flatnonzero(run.sim.vertex_used.to_numpy())[-1]] = (0.0, 10.0 * run.wave_speed, 0.0)
+    v = run.sim.state.v.to_numpy()
+    v[last_degree_of_freedom(run)] = (0.0, 10.0 * run.wave_speed, 0.0)
     set_velocities(run, v)
     with pytest.raises(BlowUp, match=r"move apart at .* m/s, over 4x the elastic wave speed"):
         run.check_health(stats)
@@ -290,8 +308,8 @@ def test_health_check_catches_each_kind_of_divergence(cantilever):
     # a NaN position
     run.reset()
     stats = run.advance_frame()
-    x = run.sim.x.to_numpy()
-    x[np.flatnonzero(run.sim.vertex_used.to_numpy())[-1], 1] = np.nan
+    x = run.sim.state.x.to_numpy()
+    x[last_degree_of_freedom(run), 1] = np.nan
     set_positions(run, x)
     with pytest.raises(BlowUp, match="non-finite") as caught:
         run.check_health(stats)
@@ -301,7 +319,7 @@ def test_health_check_catches_each_kind_of_divergence(cantilever):
     # INVERTED_FRAMES - 1 frames (the inversion treatment may still recover), then a blow-up
     run.reset()
     stats = run.advance_frame()
-    rest = run.sim.x.to_numpy()
+    rest = run.sim.state.x.to_numpy()
     mirrored = rest * np.array([1.0, -1.0, 1.0], dtype=rest.dtype) + np.array([0, 0.25, 0], dtype=rest.dtype)
     set_positions(run, mirrored)
     assert run.inverted_fraction() == 1.0
@@ -324,19 +342,19 @@ def test_a_fast_body_is_not_a_blow_up(ball):
     run = ball
     run.reset()
     assert run.wave_speed < 50.0
-    v = run.sim.v.to_numpy()
+    v = run.sim.state.v.to_numpy()
     v[:] = (30.0, 60.0, 0.0)  # 67 m/s, up and away from the ground
     set_velocities(run, v)
     for _ in range(2):
         run.check_health(run.advance_frame())
-    assert np.linalg.norm(run.sim.v.to_numpy()[run.sim.vertex_used.to_numpy() == 1], axis=1).min() > 50.0
+    assert np.linalg.norm(run.sim.state.v.to_numpy()[run.sim.active.vertex_used.to_numpy() == 1], axis=1).min() > 50.0
 
     run.reset()  # a hard impact, 15 m/s onto the ground, peaks above the wave speed for a few steps
     v[:] = (0.0, -15.0, 0.0)
     set_velocities(run, v)
     for _ in range(6):
         run.check_health(run.advance_frame())
-    assert np.all(np.isfinite(run.sim.x.to_numpy()))
+    assert np.all(np.isfinite(run.sim.state.x.to_numpy()))
     run.reset()
 
 
@@ -415,8 +433,8 @@ ENERGY_RISE = 0.03  # E(t) - E(0) never above this fraction of the energy exchan
 def energies(run):
     """(kinetic, elastic, gravitational) energy, J; the last relative to y = 0 (-m g.x over DOF vertices)."""
     sim = run.sim
-    m, x, v = sim.vertex_mass.to_numpy(), sim.x.to_numpy().astype(np.float64), sim.v.to_numpy().astype(np.float64)
-    dof = (sim.vertex_used.to_numpy() == 1) & (sim.vertex_hanging.to_numpy() == 0)
+    m, x, v = sim.active.vertex_mass.to_numpy(), sim.state.x.to_numpy().astype(np.float64), sim.state.v.to_numpy().astype(np.float64)
+    dof = (sim.active.vertex_used.to_numpy() == 1) & (sim.active.vertex_hanging.to_numpy() == 0)
     g = np.asarray(run.scene.simulation.gravity, dtype=np.float64)
     kinetic = 0.5 * np.sum(m[dof] * np.sum(v[dof] ** 2, axis=1))
     return kinetic, sim.elastic_energy(), -np.sum(m[dof] * (x[dof] @ g))
@@ -427,7 +445,7 @@ def long_run(run, lift=0.0):
     (about every 70 steps). Returns the drift report."""
     run.reset()
     if lift:
-        set_positions(run, run.sim.x.to_numpy() + np.array([0.0, lift, 0.0], dtype=np.float32))
+        set_positions(run, run.sim.state.x.to_numpy() + np.array([0.0, lift, 0.0], dtype=np.float32))
     kinetic, elastic, potential = energies(run)
     E0, P0 = kinetic + elastic + potential, potential
     rise = exchanged = 0.0

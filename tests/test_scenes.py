@@ -11,7 +11,6 @@ Runs are short (a few frames, see SMOKE; about a minute for all six scenes on tw
 use the scenes' own levels, so the precomputed constants are the ones main.py caches.
 """
 import dataclasses
-import glob
 import os
 import time
 
@@ -19,11 +18,11 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from main import load_scene
+from sim.loading import load_scene, scene_files
 from sim.runner import Run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCENE_FILES = sorted(glob.glob(os.path.join(ROOT, "scenes", "[!_]*.py")))
+SCENE_FILES = scene_files()
 CACHE_DIR = os.path.join(ROOT, ".cache", "precompute")
 
 # frames: enough for the scene's physical check; levels: Levels fields replaced to keep it short.
@@ -78,13 +77,12 @@ class Trajectory:
 
 
 def snapshot(run, dt):
-    sim = run.sim
-    used = sim.vertex_used.to_numpy().astype(bool)
-    hanging = sim.vertex_hanging.to_numpy().astype(bool)
+    snap = run.snapshot()
+    used, hanging = snap.vertex_used, snap.vertex_hanging
     positions, _, _ = run.surface()
-    return Frame(time=run.time, dt=dt, x=sim.x.to_numpy().astype(np.float64), needed=used | hanging,
-                 dof=used & ~hanging, mass=sim.vertex_mass.to_numpy().astype(np.float64),
-                 active=sim.tet_active.to_numpy().astype(bool), strain=run.tet_strain_magnitude(),
+    return Frame(time=run.time, dt=dt, x=snap.x.astype(np.float64), needed=used | hanging,
+                 dof=used & ~hanging, mass=run.sim.active.vertex_mass.to_numpy().astype(np.float64),
+                 active=snap.tet_active, strain=run.tet_strain_magnitude(),
                  surface_y_min=float(np.min(positions[:, 1])), probes=run.probe_displacements())
 
 

@@ -134,6 +134,11 @@ class GGUIViewer:
         self._body = _VertexBuffer()
         self._scenery = None
 
+    @property
+    def body_capacity(self):
+        """Triangle corners the body's vertex buffer holds before it must grow."""
+        return len(self._body.data)
+
     def draw(self, frame, camera=None):
         """Lay out one frame on the canvas (seen from ``camera``, default the scene's)."""
         camera = camera or self.camera

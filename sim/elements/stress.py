@@ -1,4 +1,4 @@
-"""Element math shared by every kernel (DESIGN.md 3).
+"""Continuum mechanics shared by every element order (DESIGN.md 3): strain, stress, Voigt maps.
 
 Symbols, once: X rest and x deformed positions; Dm = [X1-X0, X2-X0, X3-X0],
 Ds likewise from x; F = Ds Dm^-1 (deformation gradient); E = (F^T F - I) / 2
@@ -7,12 +7,8 @@ engineering shears; S = C e(E) + D e(dE/dt) (second Piola-Kirchhoff, StVK plus
 Kelvin-Voigt viscosity); P = F S (first Piola-Kirchhoff); vertex forces
 H = -V P Dm^-T on vertices 1..3, vertex 0 gets minus their sum.
 """
+import numpy as np
 import taichi as ti
-
-# These types are built at import time, before ti.init, so their dtype is f32 even in an
-# f64 run: never build values with them (strain_voigt uses ti.Vector, which follows default_fp).
-vec6 = ti.types.vector(6, float)
-mat6 = ti.types.matrix(6, 6, float)
 
 # Below this singular value the StVK stress is replaced by a stable extrapolation:
 # StVK's resistance to compression peaks at sigma = 1/sqrt(3) and falls to zero at 0.
@@ -49,8 +45,6 @@ def stvk_pk1(F, C):
 
 def takes_svd_path(F):
     """NumPy mirror of stable_pk1's branch test, for (..., 3, 3) arrays of F (tests, tools)."""
-    import numpy as np
-
     J = np.linalg.det(F)
     half_trace = 0.5 * np.einsum("...ij,...ij->...", F, F)
     return ~((J > 0) & (J * J >= SIGMA_MIN ** 2 * half_trace ** 2))

@@ -1,0 +1,103 @@
+"""The quadratic (10-node) tetrahedron on the hierarchy (DESIGN.md 3.1): corners plus the
+level-(L+1) vertices at its edge midpoints; sim.elements.shape is its numpy twin."""
+import taichi as ti
+
+from sim.elements.shape import (CORNER_MASS_FRACTION, EDGE_MASS_FRACTION, QUADRATURE_A, QUADRATURE_B,
+                                QUADRATURE_WEIGHT)
+from sim.elements.stress import green_strain, stable_pk1, strain_voigt, viscous_pk2
+
+EDGES = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))   # edge node 4 + k sits on EDGES[k]
+
+
+@ti.data_oriented
+class QuadraticTet:
+    """Shape gradients from Dm^-1, the 4-point rule (weights V / 4), at each point the Green
+    strain, the inversion-safe and the viscous stress; f_a = -sum_q (V / 4) P_q grad N_a(q);
+    HRZ lumped masses. tet_strain holds the mean of the 4 points' strains, point_strain
+    (T, 4) each point's (the level selection condition is checked at every point)."""
+    name = "quadratic"
+    node_count = 10
+
+    def __init__(self, model, state):
+        self.model, self.state = model, state
+        self.tet_nodes = model.tet_nodes
+        self.point_strain = ti.Vector.field(6, float, (model.tet_count, 4))
+
+    @ti.func
+    def mass_fraction(self, j):
+        return ti.select(j < 4, CORNER_MASS_FRACTION, EDGE_MASS_FRACTION)
+
+    @ti.func
+    def _shape_gradients(self, t, q):
+        """(10, 3) gradients of N_a at quadrature point q, 1/m."""
+        Dm_inv = self.model.tet_Dm_inv[t]
+        g = ti.Matrix.zero(float, 4, 3)
+        for c in ti.static(range(3)):
+            for r in ti.static(range(3)):
+                g[r + 1, c] = Dm_inv[r, c]
+            g[0, c] = -(Dm_inv[0, c] + Dm_inv[1, c] + Dm_inv[2, c])
+        G = ti.Matrix.zero(float, 10, 3)
+        for i in ti.static(range(4)):
+            l_i = ti.select(i == q, QUADRATURE_A, QUADRATURE_B)
+            for c in ti.static(range(3)):
+                G[i, c] = (4.0 * l_i - 1.0) * g[i, c]
+        for k in ti.static(range(6)):
+            i, j = EDGES[k]
+            l_i = ti.select(i == q, QUADRATURE_A, QUADRATURE_B)
+            l_j = ti.select(j == q, QUADRATURE_A, QUADRATURE_B)
+            for c in ti.static(range(3)):
+                G[4 + k, c] = 4.0 * (l_i * g[j, c] + l_j * g[i, c])
+        return G
+
+    @ti.func
+    def _gather(self, t, q: ti.template()):
+        """(3, 10) node values of field q on tet t."""
+        n = self.tet_nodes[t]
+        out = ti.Matrix.zero(float, 3, 10)
+        for a in ti.static(range(10)):
+            value = q[n[a]]
+            for c in ti.static(range(3)):
+                out[c, a] = value[c]
+        return out
+
+    @ti.func
+    def strain(self, t):
+        """Mean Green strain (Voigt) of the 4 quadrature points at the current positions."""
+        X = self._gather(t, self.state.x)
+        mean = ti.Vector.zero(float, 6)
+        for q in range(4):  # a runtime loop: one copy of the stress code to compile
+            mean += QUADRATURE_WEIGHT * strain_voigt(green_strain(X @ self._shape_gradients(t, q)))
+        return mean
+
+    @ti.func
+    def strain_and_forces(self, t, k, node_force: ti.template()):
+        model = self.model
+        X = self._gather(t, self.state.x)
+        Xdot = self._gather(t, self.state.v)
+        row = model.tet_constants[t]
+        C, D, stiffness = model.constants_C[row], model.constants_D[row], model.constants_stiffness[row]
+        weight = QUADRATURE_WEIGHT * model.tet_rest_volume[t]
+        forces = ti.Matrix.zero(float, 3, 10)
+        mean = ti.Vector.zero(float, 6)
+        for q in range(4):  # a runtime loop: one copy of the stress code to compile
+            G = self._shape_gradients(t, q)
+            F = X @ G
+            e = strain_voigt(green_strain(F))
+            self.point_strain[t, q] = e
+            mean += QUADRATURE_WEIGHT * e
+            P = stable_pk1(F, C, stiffness) + F @ viscous_pk2(F, Xdot @ G, D)
+            forces -= weight * P @ G.transpose()
+        self.state.tet_strain[t] = mean
+        for a in ti.static(range(10)):
+            node_force[k, a] = ti.Vector([forces[0, a], forces[1, a], forces[2, a]])
+
+    @ti.func
+    def energy(self, t):
+        """StVK strain energy of tet t by the 4-point rule, J."""
+        X = self._gather(t, self.state.x)
+        C = self.model.constants_C[self.model.tet_constants[t]]
+        total = 0.0
+        for q in range(4):  # a runtime loop: one copy of the stress code to compile
+            e = strain_voigt(green_strain(X @ self._shape_gradients(t, q)))
+            total += QUADRATURE_WEIGHT * 0.5 * e.dot(C @ e)
+        return self.model.tet_rest_volume[t] * total

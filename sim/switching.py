@@ -1,0 +1,227 @@
+"""Level switching at run time (paper 5, DESIGN.md 6.3): mark, apply, rebuild."""
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import NamedTuple
+
+import taichi as ti
+
+from sim.active_set import Count
+from sim.scene import Levels
+
+_DEFAULTS = Levels()   # the one home of the defaults
+
+
+class Switch(IntEnum):
+    """Marks in LevelSwitcher.tet_switch."""
+    KEEP = 0
+    REFINE = 1     # the active tet hands over to its 8 children
+    COARSEN = 2    # set on a parent: its 8 active children hand over to it
+
+
+class Tally(IntEnum):
+    """Slots of LevelSwitcher.tally."""
+    REFINED = 0
+    COARSENED = 1
+
+
+@dataclass(frozen=True)
+class SwitchingOptions:
+    """Run-time level switching; meanings and defaults are those of sim.scene.Levels.
+    max_level: the finest level switching may reach."""
+    max_level: int
+    hysteresis: float = _DEFAULTS.hysteresis
+    coarsen_tol: float = _DEFAULTS.coarsen_tol
+    recovery_tol: float | None = _DEFAULTS.recovery_tol
+    recovery_floor: float = _DEFAULTS.recovery_floor
+
+    @staticmethod
+    def from_levels(levels, max_level):
+        return SwitchingOptions(max_level=max_level, hysteresis=levels.hysteresis, coarsen_tol=levels.coarsen_tol,
+                                recovery_tol=levels.recovery_tol, recovery_floor=levels.recovery_floor)
+
+
+class SwitchResult(NamedTuple):
+    """What one switching pass did: tets refined, families coarsened."""
+    refined: int
+    coarsened: int
+
+    @property
+    def switched(self):
+        return bool(self.refined or self.coarsened)
+
+
+NO_SWITCH = SwitchResult(0, 0)
+
+
+@ti.data_oriented
+class LevelSwitcher:
+    """One pass of paper 5 over the active set. Scratch: tet_switch (T,) Switch marks;
+    node_strain (N, 6) and node_weight (N,) the recovered nodal strain (volume-weighted sums);
+    strain_scale, the largest strain component of the active set; tally (Tally slots)."""
+
+    def __init__(self, model, state, active, element):
+        self.model, self.state, self.active, self.element = model, state, active, element
+        T, N = model.tet_count, model.vertex_count
+        self.tet_switch = ti.field(ti.i32, T)
+        self.node_strain = ti.Vector.field(6, float, N)
+        self.node_weight = ti.field(float, N)
+        self.strain_scale = ti.field(float, ())
+        self.tally = ti.field(ti.i32, len(Tally))
+
+    def reset(self):
+        self.tet_switch.fill(0)
+        self.node_strain.fill(0.0)
+        self.node_weight.fill(0.0)
+
+    def switch_levels(self, options):
+        """Mark refinements and coarsenings, apply them and rebuild the active set.
+        Returns a SwitchResult, from one small read of the tallies."""
+        recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
+        if recovery > 0:
+            self.recover_nodal_strain()
+        self.mark_refinements(options.max_level, recovery, options.recovery_floor)
+        self.mark_coarsenings(options.hysteresis, options.coarsen_tol, recovery, options.recovery_floor)
+        tally = self.tally.to_numpy()
+        result = SwitchResult(int(tally[Tally.REFINED]), int(tally[Tally.COARSENED]))
+        if result.switched:
+            self.apply_switches()
+            self.clear_coarsen_marks()
+            self.active.rebuild()
+        return result
+
+    # ------------------------------------------------------------ indicators
+    @ti.kernel
+    def recover_nodal_strain(self):
+        """Volume-weighted nodal average of the active tets' strains (Zienkiewicz-Zhu style),
+        and the largest strain component of the active set."""
+        per = ti.static(self.element.node_count)
+        self.strain_scale[None] = 0.0
+        for n in range(self.active.counts[Count.NEEDED]):
+            i = self.active.needed_list[n]
+            strain = ti.Vector.zero(float, 6)
+            weight = 0.0
+            largest = 0.0  # of the incident tets' strains: one atomic per vertex, not per tet
+            for e in range(self.active.vertex_node_start[i], self.active.vertex_node_start[i + 1]):
+                t = self.active.active_list[self.active.vertex_nodes[e] // per]
+                strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
+                weight += self.model.tet_rest_volume[t]
+                largest = ti.max(largest, ti.abs(self.state.tet_strain[t]).max())
+            self.node_strain[i] = strain
+            self.node_weight[i] = weight
+            ti.atomic_max(self.strain_scale[None], largest)
+
+    @ti.func
+    def _range_half_width(self, row):
+        return 0.5 * (self.model.constants_upper[row] - self.model.constants_lower[row])
+
+    @ti.func
+    def _inside(self, e, row, fraction):
+        """Every Voigt component of e lies within ``fraction`` of the admissible range."""
+        ok = 1
+        for c in ti.static(range(6)):
+            if e[c] > fraction * self.model.constants_upper[row][c] or e[c] < fraction * self.model.constants_lower[row][c]:
+                ok = 0
+        return ok
+
+    @ti.func
+    def _recovery_ok(self, t, e, threshold):
+        """Every corner's recovered strain lies within ``threshold`` of the tet's own."""
+        ok = 1
+        for j in ti.static(range(4)):
+            i = self.model.tet_vertices[t][j]
+            if self.node_weight[i] > 0.0:
+                d = self.node_strain[i] / self.node_weight[i] - e
+                if ti.abs(d).max() > threshold:
+                    ok = 0
+        return ok
+
+    # ------------------------------------------------------------ marks
+    @ti.kernel
+    def mark_refinements(self, max_level: ti.i32, recovery_tol: float, recovery_floor: float):
+        """Paper 5: refine an active tet whose level selection condition fails. With the
+        recovery indicator on (recovery_tol > 0), also refine where the strain varies
+        across the tet (its corners' recovered strains differ from its own) by more than
+        recovery_tol times the body's largest strain (at least recovery_floor): a coarse
+        tet that bends has a small mean strain but a large variation (DESIGN 6.3)."""
+        self.tally[Tally.REFINED] = 0
+        self.tally[Tally.COARSENED] = 0
+        for k in range(self.active.counts[Count.ACTIVE]):
+            t = self.active.active_list[k]
+            self.tet_switch[t] = Switch.KEEP
+            if self.model.tet_level[t] < max_level:
+                row = self.model.tet_constants[t]
+                e = self.state.tet_strain[t]
+                refine = 1 - self._inside(e, row, 1.0)
+                if recovery_tol > 0.0 and not refine:
+                    threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
+                    refine = 1 - self._recovery_ok(t, e, threshold)
+                if refine:
+                    self.tet_switch[t] = Switch.REFINE
+                    ti.atomic_add(self.tally[Tally.REFINED], 1)
+
+    @ti.kernel
+    def mark_coarsenings(self, hysteresis: float, coarsen_tol: float, recovery_tol: float,
+                         recovery_floor: float):
+        """Paper 5: make the parent active when (i) its own strain satisfies its condition
+        (within the hysteresis fraction), (ii) all 8 children are active and none refines,
+        (iii) every child's strain agrees with the parent's within coarsen_tol of the range.
+        With the recovery indicator on, the parent must also pass it (within the hysteresis
+        fraction) at its corners, or it would be refined again at once."""
+        for k in range(self.active.counts[Count.ACTIVE]):
+            t = self.active.active_list[k]
+            p = self.model.tet_parent[t]
+            if p >= 0 and self.model.tet_first_child[p] == t:  # the first child speaks for the family
+                c0 = self.model.tet_first_child[p]
+                family = 1
+                for j in range(8):
+                    if not self.state.tet_active[c0 + j] or self.tet_switch[c0 + j] == Switch.REFINE:
+                        family = 0
+                if family:
+                    row = self.model.tet_constants[p]
+                    e_parent = self.element.strain(p)
+                    ok = self._inside(e_parent, row, hysteresis)
+                    w = self._range_half_width(row)
+                    if recovery_tol > 0.0:
+                        threshold = hysteresis * recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
+                        ok = ok * self._recovery_ok(p, e_parent, threshold)
+                    for j in range(8):
+                        d = self.state.tet_strain[c0 + j] - e_parent
+                        for c in ti.static(range(6)):
+                            if ti.abs(d[c]) > coarsen_tol * w[c]:
+                                ok = 0
+                    if ok:
+                        self.tet_switch[p] = Switch.COARSEN
+                        ti.atomic_add(self.tally[Tally.COARSENED], 1)
+
+    # ------------------------------------------------------------ apply
+    @ti.kernel
+    def apply_switches(self):
+        """Refined tets hand over to their children (new vertices at the parent's affine
+        interpolation: edge midpoints); coarsened families to their parent."""
+        for k in range(self.active.counts[Count.ACTIVE]):
+            t = self.active.active_list[k]
+            if self.tet_switch[t] == Switch.REFINE:
+                self.state.tet_active[t] = 0
+                c0 = self.model.tet_first_child[t]
+                for j in range(8):
+                    self.state.tet_active[c0 + j] = 1
+                    for n in ti.static(range(4)):
+                        i = self.model.tet_vertices[c0 + j][n]
+                        if self.model.vertex_level[i] == self.model.tet_level[t] + 1 and not self.active.vertex_used[i]:
+                            self.state.x[i] = self.active.parent_edge_midpoint(i, self.state.x)
+                            self.state.v[i] = self.active.parent_edge_midpoint(i, self.state.v)
+            self.tet_switch[t] = Switch.KEEP
+        for k in range(self.active.counts[Count.ACTIVE]):
+            t = self.active.active_list[k]
+            p = self.model.tet_parent[t]
+            if p >= 0 and self.tet_switch[p] == Switch.COARSEN:
+                self.state.tet_active[t] = 0
+                self.state.tet_active[p] = 1
+
+    @ti.kernel
+    def clear_coarsen_marks(self):
+        """Coarsen marks sit on parents, which apply_switches does not visit: clear them."""
+        for k in range(self.active.counts[Count.ACTIVE]):
+            p = self.model.tet_parent[self.active.active_list[k]]
+            if p >= 0:
+                self.tet_switch[p] = Switch.KEEP

@@ -1,0 +1,113 @@
+"""Runs repeat bitwise: the default cantilever against a recorded reference, and after ``reset``.
+
+The reference (tests/data/cantilever_30_frames.npz) was recorded before the ``sim/``
+restructuring (issue 12) and must keep coming out bitwise: a change that alters any
+result shows up here. Bitwise holds for one build on one processor (Taichi compiles with
+fast math for the host's instruction set), so on another processor the run is compared
+with a tolerance instead, and the test says so. Regenerate deliberately, when a change is
+meant to alter results, with ``python tests/test_bitwise.py --record`` and say why in the
+commit.
+"""
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+
+import numpy as np
+import pytest
+import taichi as ti
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REFERENCE = os.path.join(ROOT, "tests", "data", "cantilever_30_frames.npz")
+FRAMES = 30
+# Another processor: the tip may differ by round-off amplified over 8,000 steps and by a
+# switch decided a step apart; a change of the physics (dt, masses, forces) moves it by more.
+OTHER_MACHINE_TIP_TOL = 2e-3   # of the largest tip deflection
+
+
+def machine_signature():
+    """Processor model and instruction-set flags, Taichi and Python versions: what the bits depend on."""
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            lines = handle.read().splitlines()
+        cpu = next((l for l in lines if l.startswith("model name")), "") + next((l for l in lines if l.startswith("flags")), "")
+    except OSError:
+        cpu = platform.processor()
+    text = f"{cpu}|{ti.__version__}|{platform.python_version()}|{np.__version__}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def run_rows(run, frames):
+    """Stats rows of ``frames`` frames without the wall-time column."""
+    rows = []
+    for _ in range(frames):
+        row = run.advance_frame().row()
+        row.pop("step_ms")
+        rows.append(row)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def cantilever():
+    ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
+    from sim.loading import load_scene
+    from sim.runner import Run
+    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    return Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(prefix="bitwise-cache-"),
+               log=lambda *a: None)
+
+
+def tip_series(rows):
+    return np.array([float(r["tip_dy"]) for r in rows])
+
+
+def test_default_cantilever_matches_the_recorded_reference(cantilever):
+    run = cantilever
+    run.reset()
+    rows = run_rows(run, FRAMES)
+    snap = run.snapshot()
+    ref = np.load(REFERENCE)
+    ref_rows = json.loads(str(ref["rows"]))
+    if str(ref["machine"]) == machine_signature():
+        assert rows == ref_rows, next(f"frame {a['frame']}: {a} != {b}" for a, b in zip(rows, ref_rows) if a != b)
+        assert np.array_equal(snap.x, ref["x"]), f"positions differ by up to {np.abs(snap.x - ref['x']).max():.3g} m"
+        assert np.array_equal(snap.v, ref["v"]), f"velocities differ by up to {np.abs(snap.v - ref['v']).max():.3g} m/s"
+    else:
+        tip, ref_tip = tip_series(rows), tip_series(ref_rows)
+        error = np.abs(tip - ref_tip).max() / np.abs(ref_tip).max()
+        print(f"another processor than the reference's: tip differs by {error:.2e} of its largest value")
+        assert error < OTHER_MACHINE_TIP_TOL
+
+
+def test_reset_then_run_repeats_the_first_run_bitwise(cantilever):
+    """reset clears all state (strains and switching scratch included): a second run repeats the first."""
+    run = cantilever
+    runs = []
+    for _ in range(2):
+        run.reset()
+        rows = run_rows(run, 12)
+        runs.append((rows, run.snapshot().x.copy(), run.snapshot().v.copy()))
+    (rows_a, x_a, v_a), (rows_b, x_b, v_b) = runs
+    assert rows_a == rows_b
+    assert np.array_equal(x_a, x_b) and np.array_equal(v_a, v_b)
+
+
+def record():
+    ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
+    sys.path.insert(0, ROOT)
+    from sim.loading import load_scene
+    from sim.runner import Run
+    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    run = Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(), log=lambda *a: None)
+    rows = run_rows(run, FRAMES)
+    snap = run.snapshot()
+    np.savez(REFERENCE, x=snap.x, v=snap.v, rows=json.dumps(rows), machine=machine_signature())
+    print(f"wrote {REFERENCE}: tip {rows[-1]['tip_dy']} m after {FRAMES} frames")
+
+
+if __name__ == "__main__":
+    if "--record" in sys.argv:
+        record()

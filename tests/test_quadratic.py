@@ -1,0 +1,284 @@
+"""Quadratic (10-node) tetrahedra on the hierarchy (DESIGN.md 3.1, issue 13).
+
+Shape functions in numpy; the Taichi kernels on a small clamped box (f64): interpolation
+patch test, forces against the energy gradient, rigid motions, objectivity, HRZ masses,
+the frequency bound behind dt against power iteration, a long run at 0.95x that dt, and
+the static solution against scikit-fem on exactly the same mesh (P1 and P2).
+"""
+import numpy as np
+import pytest
+import taichi as ti
+
+from hierarchy.mesh import box_mesh
+from hierarchy.tree import build_hierarchy
+from sim.elements import shape
+from sim.materials import isotropic_stiffness, orthotropic_stiffness, rotate_stiffness, rotation_matrix
+from sim.model import Constants
+from sim.simulator import Simulator
+from sim.timestep import stable_dt_per_level
+from tests.fem_reference import static_displacement
+
+E, NU, RHO = 1.0e6, 0.3, 1000.0
+CELLS, SIZE = (4, 1, 1), (1.0, 0.25, 0.25)
+ROUNDOFF = 1e-9   # f64 sums over a few hundred terms
+
+
+def unbounded_constants(C_per_tet, D_per_tet):
+    T = len(C_per_tet)
+    return Constants.from_per_tet(C_per_tet, D_per_tet, np.full((T, 6), -np.inf), np.full((T, 6), np.inf))
+
+
+def make_sim(tree, C, fixed, gravity=(0.0, 0.0, 0.0), viscosity_time=0.0):
+    C_all = np.broadcast_to(C, (tree.tet_count, 6, 6)).copy()
+    return Simulator(tree, unbounded_constants(C_all, viscosity_time * C_all), np.full(tree.tet_count, RHO), fixed,
+                     gravity=gravity)
+
+
+@pytest.fixture(scope="module")
+def trees():
+    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    vertices, tets = box_mesh(CELLS, SIZE)
+    return dict(quadratic=build_hierarchy(vertices, tets, 2, quadratic=True),
+                linear=build_hierarchy(vertices, tets, 2))
+
+
+@pytest.fixture(scope="module")
+def clamped(trees):
+    """A quadratic and a linear Simulator of the box clamped at x = 0 (one compile each)."""
+    out = {}
+    for order, tree in trees.items():
+        fixed = tree.vertex_rest[:, 0] <= 1e-9
+        out[order] = make_sim(tree, isotropic_stiffness(E, NU), fixed, gravity=(0.0, -9.81, 0.0))
+    return out
+
+
+def level_nodes(tree, level):
+    """Sorted vertex ids that are nodes of the tets of ``level``."""
+    nodes = tree.tet_nodes if tree.quadratic else tree.tet_vertices
+    return np.unique(nodes[tree.tet_level == level])
+
+
+# ------------------------------------------------------------------ shape functions (numpy)
+def test_shape_functions_interpolate_partition_unity_and_have_the_right_gradients():
+    rng = np.random.default_rng(0)
+    node_bary = np.vstack([np.eye(4), 0.5 * (np.eye(4)[[0, 0, 0, 1, 1, 2]] + np.eye(4)[[1, 2, 3, 2, 3, 3]])])
+    assert np.allclose(shape.shape_values(node_bary), np.eye(10), atol=1e-15), "N_a(node b) = delta_ab"
+    l = rng.dirichlet(np.ones(4), size=50)
+    assert np.allclose(shape.shape_values(l).sum(axis=1), 1.0, atol=1e-14)
+    corners = np.array([[0, 0, 0], [1.1, 0.1, 0], [0.2, 0.9, 0.1], [0.1, 0.2, 1.2]])
+    Dm_inv = np.linalg.inv((corners[1:] - corners[0]).T)
+    h = 1e-6
+    for point in l[:5]:
+        G = shape.shape_gradients(Dm_inv, point)
+        X = point @ corners
+        for axis in range(3):
+            step = np.eye(3)[axis] * h
+            bary = lambda y: np.concatenate([[1 - (Dm_inv @ (y - corners[0])).sum()], Dm_inv @ (y - corners[0])])  # noqa: E731
+            fd = (shape.shape_values(bary(X + step)) - shape.shape_values(bary(X - step))) / (2 * h)
+            assert np.allclose(G[:, axis], fd, atol=1e-8), (G[:, axis], fd)
+        assert np.allclose(G.sum(axis=0), 0.0, atol=1e-12), "gradients of a partition of unity sum to zero"
+
+
+def test_hrz_masses_are_positive_and_sum_to_the_element_mass():
+    assert np.all(shape.HRZ_MASS_FRACTIONS > 0)
+    assert shape.HRZ_MASS_FRACTIONS.sum() == pytest.approx(1.0, abs=1e-15)
+
+
+# ------------------------------------------------------------------ the kernels
+def quadratic_field(X, rng, scale):
+    """u(X) = B X + X^T A X per component (a general quadratic) and its gradient."""
+    B = rng.normal(size=(3, 3)) * scale
+    A = rng.normal(size=(3, 3, 3)) * scale
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    u = X @ B.T + np.einsum("ijk,nj,nk->ni", A, X, X)
+    grad = lambda Y: B[None] + 2.0 * np.einsum("ijk,nk->nij", A, Y)  # noqa: E731
+    return u, grad
+
+
+def test_a_quadratic_displacement_gives_its_exact_strain_at_every_quadrature_point(trees, clamped):
+    """Interpolation patch test: u quadratic in X is reproduced exactly by the 10 nodes, so
+    F = I + grad u and the Green strain at each of the 4 quadrature points are exact."""
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    rng = np.random.default_rng(1)
+    X = tree.vertex_rest
+    u, grad = quadratic_field(X, rng, 0.05)
+    for level in (0, 1):
+        sim.set_active(tree.tet_level == level)
+        sim.set_positions(X + u)
+        sim.compute_forces()
+        tets = np.flatnonzero(tree.tet_level == level)
+        measured = sim.element.point_strain.to_numpy()[tets]
+        corners = X[tree.tet_vertices[tets]]
+        for q, l in enumerate(shape.QUADRATURE_BARY):
+            F = np.eye(3) + grad(np.einsum("k,tkd->td", l, corners))
+            Et = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(3))
+            exact = np.stack([Et[:, 0, 0], Et[:, 1, 1], Et[:, 2, 2], 2 * Et[:, 1, 2], 2 * Et[:, 0, 2], 2 * Et[:, 0, 1]], 1)
+            assert np.abs(measured[:, q] - exact).max() < ROUNDOFF, (level, q, np.abs(measured[:, q] - exact).max())
+
+
+def random_deformation(X, rng, scale=0.03):
+    return X + scale * rng.normal(size=X.shape) * np.array(SIZE) / np.array(CELLS)
+
+
+def test_forces_are_minus_the_energy_gradient(trees, clamped):
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    sim.set_active(tree.tet_level == 0)
+    rng = np.random.default_rng(2)
+    x = random_deformation(tree.vertex_rest, rng)
+    sim.set_positions(x)
+    forces = sim.compute_forces()
+    nodes = level_nodes(tree, 0)
+    h = 1e-6
+    for i in rng.choice(nodes, 8, replace=False):
+        for axis in range(3):
+            energies = []
+            for sign in (1, -1):
+                y = x.copy()
+                y[i, axis] += sign * h
+                sim.set_positions(y)
+                energies.append(sim.elastic_energy())
+            gradient = (energies[0] - energies[1]) / (2 * h)
+            assert forces[i, axis] == pytest.approx(-gradient, rel=1e-5, abs=1e-6 * np.abs(forces).max()), (i, axis)
+
+
+def test_rigid_motions_give_no_strain_and_no_force_and_rotations_rotate_forces(trees, clamped):
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    sim.set_active(tree.tet_level == 1)
+    nodes = level_nodes(tree, 1)
+    rng = np.random.default_rng(3)
+    R = rotation_matrix(rng.normal(size=3), 73.0)
+    X = tree.vertex_rest
+    sim.set_positions(X @ R.T + np.array([0.3, -2.0, 1.0]))
+    forces = sim.compute_forces()
+    assert np.abs(sim.state.tet_strain.to_numpy()[tree.tet_level == 1]).max() < ROUNDOFF
+    x = random_deformation(X, rng)
+    sim.set_positions(x)
+    scale = np.abs(sim.compute_forces()[nodes]).max()
+    assert np.abs(forces[nodes]).max() < ROUNDOFF * scale, "a rigid motion must give no force"
+    unrotated = sim.compute_forces()[nodes]
+    sim.set_positions(x @ R.T)
+    rotated = sim.compute_forces()[nodes]
+    assert np.abs(rotated - unrotated @ R.T).max() < ROUNDOFF * scale, "objectivity: forces rotate with the body"
+
+
+def test_lumped_masses_are_positive_and_sum_to_rho_v(trees, clamped):
+    for order in ("quadratic", "linear"):
+        tree, sim = trees[order], clamped[order]
+        for level in (0, 1):
+            sim.set_active(tree.tet_level == level)
+            m = sim.active.vertex_mass.to_numpy()
+            nodes = level_nodes(tree, level)
+            assert np.all(m[nodes] > 0), (order, level)
+            assert m.sum() == pytest.approx(RHO * np.prod(SIZE), rel=1e-12)
+
+
+def power_iteration_omega(sim, nodes, free, iterations=400):
+    """Largest omega of the assembled, linearised system M^-1 K (K by differences of the
+    kernel's forces about the rest shape), by power iteration with a seeded start."""
+    X = sim.model.tree.vertex_rest
+    m = sim.active.vertex_mass.to_numpy()
+    rng = np.random.default_rng(4)
+    v = np.zeros_like(X)
+    v[nodes] = rng.normal(size=(len(nodes), 3))
+    v[~free] = 0.0
+    eps = 1e-8
+    sim.set_positions(X)
+    f0 = sim.compute_forces()
+    lam = 0.0
+    for _ in range(iterations):
+        v /= np.linalg.norm(v)
+        sim.set_positions(X + eps * v)
+        w = np.zeros_like(X)
+        w[nodes] = -(sim.compute_forces()[nodes] - f0[nodes]) / eps / m[nodes, None]
+        w[~free] = 0.0
+        lam = float(np.sum(w * v))
+        v = w
+    return np.sqrt(lam)
+
+
+def test_frequency_bound_behind_dt_is_above_and_within_2x_of_the_assembled_system(trees, clamped):
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    C = np.broadcast_to(isotropic_stiffness(E, NU), (tree.tet_count, 6, 6))
+    dt_limit, elastic = stable_dt_per_level(tree, C, 0.0 * C, np.full(tree.tet_count, RHO))
+    free = ~sim.model.fixed
+    for level in (0, 1):
+        sim.set_active(tree.tet_level == level)
+        omega = power_iteration_omega(sim, level_nodes(tree, level), free)
+        bound = 2.0 / elastic[level]
+        assert omega <= bound * (1 + 1e-6), f"level {level}: omega {omega:.1f} above the bound {bound:.1f}"
+        assert bound < 2.0 * omega, f"level {level}: bound {bound:.1f} more than 2x omega {omega:.1f}"
+
+
+def test_a_run_at_095_of_the_stable_dt_stays_bounded(trees, clamped):
+    """10,000 undamped steps of the clamped box under gravity at 0.95x the bound's dt: total
+    energy (kinetic + elastic + gravitational) stays within a few % of the energy exchanged
+    with gravity (symplectic Euler's oscillating error); an instability grows without bound."""
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    C = np.broadcast_to(isotropic_stiffness(E, NU), (tree.tet_count, 6, 6))
+    dt_limit, _ = stable_dt_per_level(tree, C, 0.0 * C, np.full(tree.tet_count, RHO))
+    sim.set_active(tree.tet_level == 0)
+    sim.set_positions(tree.vertex_rest)
+    sim.set_velocities(0.0 * tree.vertex_rest)
+    m = sim.active.vertex_mass.to_numpy()
+    gravity = 9.81 * m   # weight of each node, N
+
+    def energy():
+        x = sim.state.x.to_numpy()
+        return sim.kinetic_energy() + sim.elastic_energy() + np.sum(gravity * (x[:, 1] - tree.vertex_rest[:, 1]))
+
+    worst = exchanged = 0.0
+    for _ in range(100):
+        for _ in range(100):
+            sim.advance(0.95 * dt_limit[0])
+        x = sim.state.x.to_numpy()
+        assert np.all(np.isfinite(x))
+        exchanged = max(exchanged, -np.sum(gravity * (x[:, 1] - tree.vertex_rest[:, 1])))
+        worst = max(worst, abs(energy()))
+    assert exchanged > 0.0
+    assert worst < 0.05 * exchanged, f"energy error {worst:.3g} J of {exchanged:.3g} J exchanged with gravity"
+
+
+# ------------------------------------------------------------------ against scikit-fem, same mesh
+ORTHOTROPIC = orthotropic_stiffness(Ex=4e6, Ey=1e6, Ez=1.5e6, nu_xy=0.25, nu_yz=0.3, nu_xz=0.2,
+                                    G_yz=4e5, G_xz=6e5, G_xy=7e5)
+MATERIALS = dict(isotropic=isotropic_stiffness(E, NU),
+                 orthotropic=rotate_stiffness(ORTHOTROPIC, rotation_matrix((1.0, 2.0, 0.5), 35.0)))
+
+
+SAG = 1e-7   # of the length
+
+
+@pytest.mark.parametrize("material", sorted(MATERIALS))
+@pytest.mark.parametrize("order", ["linear", "quadratic"])
+def test_static_solution_matches_scikit_fem_on_the_same_mesh(trees, clamped, order, material):
+    """scikit-fem solves K u = f with the project's lumped gravity load; the project's own f64
+    internal forces at that u must balance the load to 1e-3 of it, on both levels. The load is
+    scaled so the tip sags 1e-7 of the length: StVK's rotation terms grow like the rotation
+    times the bending stress, which is far larger than a node's weight (at 0.3 % sag they
+    leave a residual of 15 % of the load), so only a truly small load compares like with like."""
+    tree, sim = trees[order], clamped[order]
+    C = MATERIALS[material]
+    sim.model.constants_C.from_numpy(np.asarray(C)[None])
+    sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(C).max()]))
+    try:
+        fixed = sim.model.fixed
+        X = tree.vertex_rest
+        for level in (0, 1):
+            sim.set_active(tree.tet_level == level)
+            tets = tree.tet_level == level
+            load = sim.active.vertex_mass.to_numpy()[:, None] * np.array([0.0, -1.0, 0.0])
+            edge_nodes = tree.tet_nodes[tets][:, 4:] if order == "quadratic" else None
+            u = static_displacement(X, tree.tet_vertices[tets], C, load, fixed, order=2 if edge_nodes is not None else 1,
+                                    edge_nodes=edge_nodes)
+            scale = SAG * SIZE[0] / np.abs(u[:, 1]).max()
+            load, u = scale * load, scale * u
+            sim.set_positions(X + u)
+            residual = sim.compute_forces() + load
+            nodes = level_nodes(tree, level)
+            free = nodes[~fixed[nodes]]
+            ratio = np.abs(residual[free]).max() / np.abs(load[free]).max()
+            assert ratio < 1e-3, f"{order} level {level} {material}: residual {ratio:.2e} of the load"
+    finally:
+        iso = MATERIALS["isotropic"]
+        sim.model.constants_C.from_numpy(np.asarray(iso)[None])
+        sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(iso).max()]))
