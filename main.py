@@ -33,6 +33,7 @@ def parse_args(argv):
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "metal"], default="cpu", help="Taichi backend")
     p.add_argument("--renderer", choices=["auto", "ggui", "software", "null"], default="auto")
     p.add_argument("--mode", choices=["adaptive", "uniform"], help="level switching or one uniform level")
+    p.add_argument("--element", choices=["linear", "quadratic"], help="element order (default: the scene's)")
     p.add_argument("--level", type=int, help="the level used in uniform mode (default: finest)")
     p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
@@ -61,7 +62,7 @@ def apply_overrides(scene, args):
             raise UserError(f"--mesh: scene {scene.name!r} is not built from a mesh file (try scenes/mesh_drop.py)")
         scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, path=os.path.abspath(args.mesh)))
     changes = {k: v for k, v in dict(mode=args.mode, uniform_level=args.level, start_level=args.start_level,
-                                      max_level=args.max_level).items() if v is not None}
+                                      max_level=args.max_level, element=args.element).items() if v is not None}
     try:
         levels = dataclasses.replace(levels, **changes)
         if args.frames is not None:
@@ -81,17 +82,27 @@ def apply_overrides(scene, args):
 
 # ------------------------------------------------------------------ info
 def print_info(scene, scene_dir):
+    import numpy as np
+
     from sim.runner import prepare_body
+    from sim.timestep import stable_dt_per_level
 
     start = time.perf_counter()
-    tree, _, pre = prepare_body(scene, scene_dir)
+    tree, materials, pre = prepare_body(scene, scene_dir)
+    dt_limit, _ = stable_dt_per_level(tree, pre.tet_C, pre.tet_D, materials.tet_density)
+    nodes = tree.tet_nodes if tree.quadratic else tree.tet_vertices
     print(f"scene {scene.name}: {scene.description}")
-    print(f"{'level':>5} {'tets':>9} {'vertices':>9} {'classes':>7} {'min dihedral':>12} "
+    print(f"elements: {scene.levels.element} ({nodes.shape[1]} nodes each), mode {scene.levels.mode}")
+    print(f"{'level':>5} {'elements':>9} {'nodes':>9} {'stable dt':>10} {'classes':>7} {'min dihedral':>12} "
           f"{'max dihedral':>12} {'min quality':>11} {'min volume':>11}")
     for row in tree.quality_report():
-        print(f"{row['level']:>5} {row['tets']:>9} {row['vertices']:>9} {row['classes']:>7} "
+        level = row['level']
+        node_count = len(np.unique(nodes[tree.tet_level == level]))
+        print(f"{level:>5} {row['tets']:>9} {node_count:>9} {dt_limit[level]:>9.3g}s {row['classes']:>7} "
               f"{row['min_dihedral']:>11.2f}° {row['max_dihedral']:>11.2f}° {row['min_quality']:>11.4f} "
               f"{row['min_volume']:>11.3e}")
+    print(f"time step: dt_safety {scene.simulation.dt_safety:g} x the stable dt of the finest active level"
+          if scene.simulation.dt is None else f"time step: fixed {scene.simulation.dt:.3g} s")
     state = "cache hit" if pre.cache_hit else "computed"
     print(f"precompute: {pre.seconds:.2f} s ({state}, {pre.distinct_problems} distinct sub-problems); "
           f"set-up total {time.perf_counter() - start:.2f} s")

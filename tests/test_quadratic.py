@@ -282,3 +282,94 @@ def test_static_solution_matches_scikit_fem_on_the_same_mesh(trees, clamped, ord
         iso = MATERIALS["isotropic"]
         sim.model.constants_C.from_numpy(np.asarray(iso)[None])
         sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(iso).max()]))
+
+
+# ------------------------------------------------------------------ kernel = numpy twin, and its convergence
+def test_kernel_forces_are_the_numpy_stiffness_for_small_displacements(trees, clamped):
+    """The Taichi kernel linearised about the rest shape is sim.elements.shape's K_e (the
+    twin that the time-step bound and the convergence test below use)."""
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    for level in (0, 1):
+        sim.set_active(tree.tet_level == level)
+        tets = tree.tet_level == level
+        nodes = tree.tet_nodes[tets]
+        u = np.zeros_like(tree.vertex_rest)
+        u[np.unique(nodes)] = 1e-8 * np.random.default_rng(level).normal(size=(len(np.unique(nodes)), 3))
+        sim.set_positions(tree.vertex_rest + u)
+        forces = sim.compute_forces()
+        K = shape.stiffness_matrix(tree.tet_Dm_inv[tets], tree.tet_rest_volume[tets], isotropic_stiffness(E, NU))
+        expected = np.zeros_like(u)
+        np.add.at(expected, nodes, -np.einsum("eij,ej->ei", K, u[nodes].reshape(len(nodes), -1)).reshape(-1, 10, 3))
+        used = np.unique(nodes)
+        assert np.abs(forces[used] - expected[used]).max() < 1e-5 * np.abs(expected[used]).max()
+
+
+def manufactured(X, lam, mu):
+    """u = a sin(pi x) sin(pi y) sin(pi z) (zero on the unit cube's boundary) and the body
+    force b = -div sigma(u) of isotropic linear elasticity, exactly."""
+    a = np.array([1.0, 2.0, -1.0]) * 1e-3
+    s, c = np.sin(np.pi * X), np.cos(np.pi * X)
+    phi = s.prod(axis=1)
+    H = np.empty((len(X), 3, 3))
+    for i in range(3):
+        for j in range(3):
+            k = 3 - i - j if i != j else None
+            H[:, i, j] = -np.pi ** 2 * phi if i == j else np.pi ** 2 * c[:, i] * c[:, j] * s[:, k]
+    u = phi[:, None] * a
+    b = 3 * np.pi ** 2 * mu * u - (lam + mu) * H @ a
+    return u, b
+
+
+def static_solve(vertices, tets, order, C, lam, mu):
+    """Assemble the project's element stiffness (numpy twin) and a consistent body-force
+    load (the 4-point rule on each tet's 8 Bey children), clamp the boundary, solve."""
+    import scipy.sparse
+    import scipy.sparse.linalg
+
+    from hierarchy.refine import BEY_CHILDREN, TET_EDGES
+    tree = build_hierarchy(vertices, tets, 1, quadratic=order == 2)
+    nodes = tree.tet_nodes if order == 2 else tree.tet_vertices
+    N, per = tree.vertex_count, nodes.shape[1]
+    Dm_inv, V = tree.tet_Dm_inv, tree.tet_rest_volume
+    if order == 2:
+        K = shape.stiffness_matrix(Dm_inv, V, C)
+    else:
+        B = shape.strain_matrix(shape.barycentric_gradients(Dm_inv))
+        K = V[:, None, None] * np.swapaxes(B, 1, 2) @ C @ B
+    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
+    rows, cols = np.repeat(dofs, dofs.shape[1], axis=1), np.tile(dofs, (1, dofs.shape[1]))
+    A = scipy.sparse.csr_matrix((K.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(3 * N, 3 * N))
+    # child corners in barycentric coordinates of the parent: the parent's corners and edge midpoints
+    local = np.vstack([np.eye(4), 0.5 * (np.eye(4)[TET_EDGES[:, 0]] + np.eye(4)[TET_EDGES[:, 1]])])
+    load = np.zeros((N, 3))
+    corners = tree.vertex_rest[tree.tet_vertices]
+    for child in BEY_CHILDREN:
+        for l_child in shape.QUADRATURE_BARY:
+            l = l_child @ local[child]
+            X = np.einsum("k,tkd->td", l, corners)
+            N_values = shape.shape_values(l) if order == 2 else l
+            _, b = manufactured(X, lam, mu)
+            np.add.at(load, nodes, (V / 8 * shape.QUADRATURE_WEIGHT)[:, None, None] * N_values[None, :, None] * b[:, None, :])
+    X = tree.vertex_rest
+    used = np.unique(nodes)
+    boundary = np.any((X < 1e-12) | (X > 1 - 1e-12), axis=1)
+    free_nodes = used[~boundary[used]]
+    free = (3 * free_nodes[:, None] + np.arange(3)).reshape(-1)
+    u = np.zeros(3 * N)
+    u[free] = scipy.sparse.linalg.spsolve(A[free][:, free].tocsc(), load.reshape(-1)[free])
+    exact, _ = manufactured(X[free_nodes], lam, mu)
+    return np.sqrt(np.mean(np.sum((u.reshape(N, 3)[free_nodes] - exact) ** 2, axis=1)))
+
+
+@pytest.mark.parametrize("order, cells, min_rate", [(2, (2, 4, 8), 2.7), (1, (4, 8, 16), 1.8)])
+def test_displacement_error_converges_at_the_element_order_s_rate(order, cells, min_rate):
+    """A smooth manufactured solution on the unit cube (zero on its boundary): the RMS nodal
+    displacement error falls like h^3 for quadratic tets and h^2 for linear ones
+    (theory for the L2 error; fitted rate with np.polyfit). The clamped cantilever's edge
+    singularities would cap the rate near 2, so it is no place for this test."""
+    lam = E * NU / ((1 + NU) * (1 - 2 * NU))
+    mu = E / (2 * (1 + NU))
+    C = isotropic_stiffness(E, NU)
+    errors = [static_solve(*box_mesh((n, n, n), (1.0, 1.0, 1.0)), order, C, lam, mu) for n in cells]
+    rate = -np.polyfit(np.log(cells), np.log(errors), 1)[0]
+    assert rate >= min_rate, f"order {order}: errors {errors}, rate {rate:.2f}"
