@@ -17,7 +17,7 @@ import numpy as np
 
 from hierarchy.mesh import MeshError, orient_positive
 from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count
-from hierarchy.refine import TET_EDGES, refine_red
+from hierarchy.refine import TET_EDGES, quadratic_shape_values, refine_red
 
 # Face i of a tetrahedron is the one opposite its vertex i.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
@@ -59,6 +59,12 @@ class Hierarchy:
     level_tet_count: np.ndarray      # (L,) int32
     surface: EmbeddedSurface | None = field(default=None)
     tet_nodes: np.ndarray | None = field(default=None)   # (T, 10) int32 in a quadratic tree, else None
+    # Quadratic trees (see quadratic_constraints): x_i = sum_j vertex_master_weight[i, j]
+    # x[vertex_master[i, j]] is both vertex i's hanging constraint and its value when its
+    # grandparent refines; vertex_can_hang is False on levels 0, 1 and inside the grandparent.
+    vertex_master: np.ndarray | None = field(default=None)         # (N, 10) int32
+    vertex_master_weight: np.ndarray | None = field(default=None)  # (N, 10) float64
+    vertex_can_hang: np.ndarray | None = field(default=None)       # (N,) bool
 
     @property
     def level_count(self):
@@ -265,9 +271,43 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh", quad
         corners = tree.tet_vertices
         midpoints = tree.edge_midpoints(corners[:, TET_EDGES[:, 0]], corners[:, TET_EDGES[:, 1]])
         tree.tet_nodes = np.concatenate([corners, midpoints], axis=1).astype(np.int32)
+        tree.vertex_master, tree.vertex_master_weight, tree.vertex_can_hang = quadratic_constraints(tree)
     if surface_mesh is not None:
         tree.surface = embed_surface(tree, *surface_mesh)
     return tree
+
+
+def quadratic_constraints(tree):
+    """Each vertex's quadratic interpolation from its grandparent, and whether it can hang
+    (DESIGN.md 6.2, 3.1).
+
+    A vertex of level k >= 2 is the midpoint of a level-(k-1) edge, which lies on an edge,
+    on a face or inside its level-(k-2) grandparent G. Its masters are G's 10 nodes and its
+    weights G's shape functions there (exact: the barycentric coordinates are multiples of
+    1/4); off the edge or face the vertex lies on they vanish exactly, so the same weights are
+    the hanging constraint (the coarse element's quadratic trace: any tet sharing that edge or
+    face gives the same) and the refinement interpolant. Inside G the vertex never hangs.
+    Returns masters (N, 10) int32 (a vertex's own index where it has none), weights (N, 10)
+    and can_hang (N,) bool.
+    """
+    N = tree.vertex_count
+    master = np.repeat(np.arange(N, dtype=np.int32)[:, None], 10, axis=1)
+    weight = np.zeros((N, 10))
+    can_hang = np.zeros(N, dtype=bool)
+    # every edge of a tet of level >= 1 -> one tet that has it (sorted keys for a lookup)
+    tets = np.arange(tree.level_tet_start[1], tree.tet_count) if tree.level_count > 1 else np.zeros(0, int)
+    pairs = np.sort(tree.tet_vertices[tets].astype(np.int64)[:, TET_EDGES], axis=2)   # (n, 6, 2)
+    keys, first = np.unique((pairs[..., 0] * N + pairs[..., 1]).reshape(-1), return_index=True)
+    edge_owner = np.repeat(tets, 6)[first]
+    for k in range(2, tree.vertex_level_count):
+        ids = np.arange(tree.level_vertex_start[k], tree.level_vertex_start[k + 1])
+        edge = np.sort(tree.vertex_parent_edge[ids].astype(np.int64), axis=1)
+        G = tree.tet_parent[edge_owner[np.searchsorted(keys, edge[:, 0] * N + edge[:, 1])]]
+        l = np.rint(4.0 * barycentric(tree.vertex_rest[ids], tree.vertex_rest[tree.tet_vertices[G]])) / 4.0
+        master[ids] = tree.tet_nodes[G]
+        weight[ids] = quadratic_shape_values(l)
+        can_hang[ids] = np.any(l == 0.0, axis=1)
+    return master, weight, can_hang
 
 
 def _reorder_face_flags(bey_tets, oriented_tets, flags):

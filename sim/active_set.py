@@ -31,7 +31,7 @@ class ActiveSet:
 
     def __init__(self, model, state, element):
         self.model, self.state, self.element = model, state, element
-        T, N, L = model.tet_count, model.vertex_count, model.level_count
+        T, N, L = model.tet_count, model.vertex_count, model.vertex_level_count
         self.tet_covered = ti.field(ti.i32, T)
         self.vertex_used = ti.field(ti.i32, N)
         self.vertex_hanging = ti.field(ti.i32, N)
@@ -42,8 +42,8 @@ class ActiveSet:
         self.needed_list = ti.field(ti.i32, N)
         self.free_list = ti.field(ti.i32, N)
         self.hanging_list = ti.field(ti.i32, N)
-        self.hanging_count = ti.field(ti.i32, L)
-        self.level_active_count = ti.field(ti.i32, L)
+        self.hanging_count = ti.field(ti.i32, L)                      # per vertex level
+        self.level_active_count = ti.field(ti.i32, model.level_count)  # per tet level
         self.counts = ti.field(ti.i32, len(Count))
         self.rebuild_count = 0   # how many times the set was rebuilt (reset and switches)
 
@@ -56,7 +56,7 @@ class ActiveSet:
         self._hanging_endpoints()
         self._list_vertices()
         self._lump_masses()
-        self.gather_to_masters_kernel(self.vertex_mass)
+        self.gather_masses_kernel()
         self.resolve_hanging_kernel()
         self.rebuild_count += 1
 
@@ -147,10 +147,11 @@ class ActiveSet:
 
     @ti.kernel
     def _hanging_endpoints(self):
-        # The endpoints of a hanging vertex's parent edge must be known too; an endpoint
-        # that no active tet uses lies on the same coarse face, so it hangs as well.
-        # Finest first, so chains resolve within one pass.
-        for L_rev in ti.static(range(self.model.level_count - 1)):
+        # Linear: the endpoints of a hanging vertex's parent edge must be known too; an
+        # endpoint that no active tet uses lies on the same coarse face, so it hangs as well.
+        # Finest first, so chains resolve within one pass. (Quadratic masters are always
+        # nodes of active tets or hanging themselves: the fine side covers the coarse face.)
+        for L_rev in ti.static(range(self.model.level_count - 1 if not self.model.quadratic else 0)):
             L = self.model.level_count - 1 - L_rev
             for i in range(self.model.level_vertex_start[L], self.model.level_vertex_start[L + 1]):
                 if self.vertex_hanging[i]:
@@ -208,17 +209,31 @@ class ActiveSet:
         return 0.5 * (q[e[0]] + q[e[1]])
 
     @ti.func
+    def constrained_value(self, i, q: ti.template()):
+        """The value of q at a hanging vertex i from its masters: the parent edge's midpoint
+        (linear), the coarse element's quadratic trace (quadratic, DESIGN 6.2)."""
+        value = q[i] * 0.0
+        if ti.static(self.model.quadratic):
+            masters, weights = self.model.vertex_master[i], self.model.vertex_master_weight[i]
+            for j in ti.static(range(10)):
+                value += weights[j] * q[masters[j]]
+        else:
+            value = self.parent_edge_midpoint(i, q)
+        return value
+
+    @ti.func
     def resolve_hanging(self):
-        """Hanging positions and velocities from their parent edges, coarse to fine."""
+        """Hanging positions and velocities from their masters, coarse to fine (a master may
+        hang itself; its masters are coarser, so chains compose)."""
         x, v = ti.static(self.state.x, self.state.v)
-        for L in ti.static(range(1, self.model.level_count)):
+        for L in ti.static(range(1, self.model.vertex_level_count)):
             # Serial: hanging vertices are few, and waking the CPU thread pool for each
             # level's loop costs ~0.1 ms here, more than the work.
             ti.loop_config(serialize=True)
             for k in range(self.hanging_count[L]):
                 i = self.hanging_list[self.model.level_vertex_start[L] + k]
-                x[i] = self.parent_edge_midpoint(i, x)
-                v[i] = self.parent_edge_midpoint(i, v)
+                x[i] = self.constrained_value(i, x)
+                v[i] = self.constrained_value(i, v)
 
     @ti.kernel
     def resolve_hanging_kernel(self):
@@ -226,9 +241,28 @@ class ActiveSet:
 
     @ti.func
     def gather_to_masters(self, q: ti.template()):
-        """Pass what landed on hanging vertices (forces, masses) to their edge ends, fine to coarse."""
-        for L_rev in ti.static(range(self.model.level_count - 1)):
-            L = self.model.level_count - 1 - L_rev
+        """Pass forces on hanging vertices to their masters with the constraint's weights (its
+        transpose), fine to coarse."""
+        if ti.static(self.model.quadratic):
+            for L_rev in ti.static(range(self.model.vertex_level_count - 1)):
+                L = self.model.vertex_level_count - 1 - L_rev
+                ti.loop_config(serialize=True)  # masters are shared; serial keeps sums repeatable
+                for k in range(self.hanging_count[L]):
+                    i = self.hanging_list[self.model.level_vertex_start[L] + k]
+                    masters, weights = self.model.vertex_master[i], self.model.vertex_master_weight[i]
+                    for j in ti.static(range(10)):
+                        q[masters[j]] += weights[j] * q[i]
+                    q[i] *= 0.0
+        else:
+            self.gather_to_parent_edges(q)
+
+    @ti.func
+    def gather_to_parent_edges(self, q: ti.template()):
+        """Pass what landed on hanging vertices to their parent edge's ends, half each, fine to
+        coarse: the forces of linear elements, and the lumped masses of both orders (weights
+        that are non-negative and sum to 1, so mass and linear momentum are kept)."""
+        for L_rev in ti.static(range(self.model.vertex_level_count - 1)):
+            L = self.model.vertex_level_count - 1 - L_rev
             ti.loop_config(serialize=True)  # hanging vertices share edge ends; serial keeps sums repeatable
             for k in range(self.hanging_count[L]):
                 i = self.hanging_list[self.model.level_vertex_start[L] + k]
@@ -236,6 +270,10 @@ class ActiveSet:
                 q[a] += 0.5 * q[i]
                 q[b] += 0.5 * q[i]
                 q[i] *= 0.0
+
+    @ti.kernel
+    def gather_masses_kernel(self):
+        self.gather_to_parent_edges(self.vertex_mass)
 
     @ti.kernel
     def gather_to_masters_kernel(self, q: ti.template()):

@@ -70,8 +70,12 @@ class Model:
         self.vertex_fixed = ti.field(ti.i32, N)
         self.level_vertex_start = ti.field(ti.i32, len(tree.level_vertex_start))
         self.quadratic = tree.quadratic
+        self.vertex_level_count = tree.vertex_level_count          # one more than level_count if quadratic
         if self.quadratic:
             self.tet_nodes = ti.Vector.field(10, ti.i32, T)      # corners, then edge nodes 01, 02, 03, 12, 13, 23
+            # a vertex's quadratic interpolation from its grandparent: hanging constraint and refinement value
+            self.vertex_master = ti.Vector.field(10, ti.i32, N)
+            self.vertex_master_weight = ti.Vector.field(10, float, N)
         self.fixed = np.asarray(fixed, dtype=bool)
         self._upload(tree, constants, tet_density)
 
@@ -100,3 +104,5 @@ class Model:
         self.level_vertex_start.from_numpy(tree.level_vertex_start)
         if self.quadratic:
             self.tet_nodes.from_numpy(tree.tet_nodes)
+            self.vertex_master.from_numpy(tree.vertex_master)
+            self.vertex_master_weight.from_numpy(self.as_real(tree.vertex_master_weight))

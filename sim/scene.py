@@ -187,8 +187,7 @@ class Levels:
 
     count: number of element levels in the hierarchy (level 0 is the scene's mesh);
     element: "linear" (4-node tets, the paper's method) or "quadratic" (10-node tets on the
-        same tree, accurate in bending with few elements across; DESIGN.md 3.1); quadratic
-        elements run in uniform mode for now;
+        same tree, accurate in bending with few elements across; DESIGN.md 3.1);
     mode: "adaptive" (switch locally) or "uniform" (every tet of ``uniform_level`` active);
     uniform_level: level used in uniform mode, None = finest;
     start_level: level active at the start in adaptive mode;
@@ -223,9 +222,6 @@ class Levels:
                  f"'adaptive' or 'uniform' expected, got {self.mode!r}")
         _require(lambda: self.element in ELEMENTS, "Levels.element",
                  f"{' or '.join(repr(e) for e in ELEMENTS)} expected, got {self.element!r}")
-        _require(lambda: self.element == "linear" or self.mode == "uniform", "Levels.element",
-                 "quadratic elements run in uniform mode only so far (level switching of quadratic "
-                 "elements is not implemented yet); set mode='uniform' (--mode uniform) or element='linear'")
         for name in ("uniform_level", "max_level"):
             value = getattr(self, name)
             _require(lambda: value is None or 0 <= value < self.count, f"Levels.{name}",

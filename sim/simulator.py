@@ -162,6 +162,13 @@ class Simulator:
         self.forces.compute_kernel()
         return self.forces.f.to_numpy()
 
+    def constrained_forces(self):
+        """The force pass with the hanging vertices' forces passed to their masters: minus
+        the gradient of the energy in the degrees of freedom (tests and tools)."""
+        self.forces.compute_kernel()
+        self.active.gather_to_masters_kernel(self.forces.f)
+        return self.forces.f.to_numpy()
+
     @property
     def rebuild_count(self):
         return self.active.rebuild_count

@@ -152,6 +152,9 @@ class LevelSwitcher:
                 row = self.model.tet_constants[t]
                 e = self.state.tet_strain[t]
                 refine = 1 - self._inside(e, row, 1.0)
+                if ti.static(self.model.quadratic):  # the condition holds at every quadrature point
+                    for q in ti.static(range(4)):
+                        refine = refine | (1 - self._inside(self.element.point_strain[t, q], row, 1.0))
                 if recovery_tol > 0.0 and not refine:
                     threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
                     refine = 1 - self._recovery_ok(t, e, threshold)
@@ -184,20 +187,42 @@ class LevelSwitcher:
                     if recovery_tol > 0.0:
                         threshold = hysteresis * recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
                         ok = ok * self._recovery_ok(p, e_parent, threshold)
-                    for j in range(8):
-                        d = self.state.tet_strain[c0 + j] - e_parent
-                        for c in ti.static(range(6)):
-                            if ti.abs(d[c]) > coarsen_tol * w[c]:
-                                ok = 0
+                    if ti.static(self.model.quadratic):
+                        ok = ok * self._children_follow_parent(p, coarsen_tol, recovery_tol, recovery_floor)
+                    else:
+                        for j in range(8):
+                            d = self.state.tet_strain[c0 + j] - e_parent
+                            for c in ti.static(range(6)):
+                                if ti.abs(d[c]) > coarsen_tol * w[c]:
+                                    ok = 0
                     if ok:
                         self.tet_switch[p] = Switch.COARSEN
                         ti.atomic_add(self.tally[Tally.COARSENED], 1)
 
+    @ti.func
+    def _children_follow_parent(self, p, coarsen_tol, recovery_tol, recovery_floor):
+        """Paper 5 (iii) for quadratic elements: coarsening drops the children's edge nodes, so
+        it is allowed when they deviate from the parent's quadratic interpolant by at most
+        coarsen_tol x (the recovery tolerance, 0.1 when off) x the body's largest strain
+        (at least recovery_floor), as a fraction of the parent's size (DESIGN 3.1)."""
+        tol = ti.select(recovery_tol > 0.0, recovery_tol, 0.1)
+        allowed = coarsen_tol * tol * ti.max(self.strain_scale[None], recovery_floor) * \
+            ti.pow(self.model.tet_rest_volume[p], 1.0 / 3.0)
+        ok = 1
+        c0 = self.model.tet_first_child[p]
+        for j in range(8):
+            for n in ti.static(range(4, 10)):
+                i = self.element.tet_nodes[c0 + j][n]
+                if (self.state.x[i] - self.active.constrained_value(i, self.state.x)).norm() > allowed:
+                    ok = 0
+        return ok
+
     # ------------------------------------------------------------ apply
     @ti.kernel
     def apply_switches(self):
-        """Refined tets hand over to their children (new vertices at the parent's affine
-        interpolation: edge midpoints); coarsened families to their parent."""
+        """Refined tets hand over to their children, whose new nodes take the parent's
+        interpolant (linear: edge midpoints; quadratic: the parent's quadratic field, so the
+        displacement field does not change); coarsened families hand over to their parent."""
         for k in range(self.active.counts[Count.ACTIVE]):
             t = self.active.active_list[k]
             if self.tet_switch[t] == Switch.REFINE:
@@ -205,11 +230,18 @@ class LevelSwitcher:
                 c0 = self.model.tet_first_child[t]
                 for j in range(8):
                     self.state.tet_active[c0 + j] = 1
-                    for n in ti.static(range(4)):
-                        i = self.model.tet_vertices[c0 + j][n]
-                        if self.model.vertex_level[i] == self.model.tet_level[t] + 1 and not self.active.vertex_used[i]:
-                            self.state.x[i] = self.active.parent_edge_midpoint(i, self.state.x)
-                            self.state.v[i] = self.active.parent_edge_midpoint(i, self.state.v)
+                    if ti.static(self.model.quadratic):   # new: the children's edge nodes
+                        for n in ti.static(range(4, 10)):
+                            i = self.element.tet_nodes[c0 + j][n]
+                            if not self.active.vertex_used[i]:
+                                self.state.x[i] = self.active.constrained_value(i, self.state.x)
+                                self.state.v[i] = self.active.constrained_value(i, self.state.v)
+                    else:
+                        for n in ti.static(range(4)):
+                            i = self.model.tet_vertices[c0 + j][n]
+                            if self.model.vertex_level[i] == self.model.tet_level[t] + 1 and not self.active.vertex_used[i]:
+                                self.state.x[i] = self.active.parent_edge_midpoint(i, self.state.x)
+                                self.state.v[i] = self.active.parent_edge_midpoint(i, self.state.v)
             self.tet_switch[t] = Switch.KEEP
         for k in range(self.active.counts[Count.ACTIVE]):
             t = self.active.active_list[k]

@@ -9,7 +9,7 @@ their sum. N_i = l_i (2 l_i - 1) at corners, N_ij = 4 l_i l_j at edge nodes.
 """
 import numpy as np
 
-from hierarchy.refine import TET_EDGES
+from hierarchy.refine import TET_EDGES, quadratic_shape_values
 
 NODE_COUNT = 10
 # The 4-point rule, exact for quadratics (so for the linear-elastic stiffness of a P2 tet):
@@ -26,10 +26,7 @@ HRZ_MASS_FRACTIONS = np.array([CORNER_MASS_FRACTION] * 4 + [EDGE_MASS_FRACTION] 
 
 def shape_values(l):
     """(..., 10) shape function values at barycentric coordinates l (..., 4)."""
-    l = np.asarray(l, dtype=np.float64)
-    corners = l * (2.0 * l - 1.0)
-    edges = 4.0 * l[..., TET_EDGES[:, 0]] * l[..., TET_EDGES[:, 1]]
-    return np.concatenate([corners, edges], axis=-1)
+    return quadratic_shape_values(l)
 
 
 def barycentric_gradients(Dm_inv):

@@ -1,0 +1,228 @@
+"""Mixed levels of quadratic tets (DESIGN.md 6.2, 3.1; issue 15): hanging nodes follow the
+coarse element's quadratic trace, so an imposed quadratic field is reproduced exactly across
+level interfaces (differences of 1 and 2), forces on the degrees of freedom are minus the
+gradient of the constrained energy, refinement leaves the displacement field (and, in the
+small-strain regime, the energy) unchanged, and random switching keeps the cut, the masses
+and a watertight surface.
+"""
+import numpy as np
+import pytest
+import taichi as ti
+
+from hierarchy.mesh import box_mesh
+from hierarchy.tree import build_hierarchy
+from sim.elements import shape
+from sim.materials import isotropic_stiffness
+from sim.model import Constants
+from sim.simulator import Simulator
+from sim.surface import SurfaceBuilder
+from sim.switching import SwitchingOptions
+
+E, NU, RHO = 1.0e5, 0.3, 1000.0
+LEVELS = 3
+ROUNDOFF = 1e-10   # f64
+
+
+@pytest.fixture(scope="module")
+def tree():
+    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    vertices, tets = box_mesh((4, 1, 1), (1.0, 0.25, 0.25))
+    return build_hierarchy(vertices, tets, LEVELS, quadratic=True)
+
+
+@pytest.fixture(scope="module")
+def sim(tree):
+    T = tree.tet_count
+    C = np.broadcast_to(isotropic_stiffness(E, NU), (T, 6, 6)).copy()
+    lower, upper = np.full((T, 6), -0.01), np.full((T, 6), 0.01)
+    finest = tree.tet_level == tree.finest_level
+    lower[finest], upper[finest] = -np.inf, np.inf
+    constants = Constants.from_per_tet(C, 2e-3 * C, lower, upper)
+    return Simulator(tree, constants, np.full(T, RHO), np.zeros(tree.vertex_count, dtype=bool), gravity=(0, 0, 0))
+
+
+def random_cut(tree, rng, p1=0.5, p2=0.5):
+    """A cut with level differences up to 2: each level-0 tet refines with probability p1,
+    each child then with probability p2."""
+    active = np.zeros(tree.tet_count, dtype=bool)
+    for t in np.flatnonzero(tree.tet_level == 0):
+        if rng.random() >= p1:
+            active[t] = True
+            continue
+        for c in range(tree.tet_first_child[t], tree.tet_first_child[t] + 8):
+            if rng.random() < p2:
+                active[tree.tet_first_child[c]:tree.tet_first_child[c] + 8] = True
+            else:
+                active[c] = True
+    return active
+
+
+def quadratic_field(X, rng, scale=0.02):
+    """u(X) = B X + X^T A X per component, and its gradient as a function of position."""
+    B = rng.normal(size=(3, 3)) * scale
+    A = rng.normal(size=(3, 3, 3)) * scale
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    return X @ B.T + np.einsum("ijk,nj,nk->ni", A, X, X), lambda P: B[None] + 2.0 * np.einsum("ijk,nk->nij", A, P)
+
+
+def level_differences(tree, active):
+    """Largest level difference between active tets that share a vertex."""
+    finest = np.full(tree.vertex_count, -1)
+    coarsest = np.full(tree.vertex_count, 99)
+    tets = np.flatnonzero(active)
+    for j in range(4):
+        np.maximum.at(finest, tree.tet_vertices[tets, j], tree.tet_level[tets])
+        np.minimum.at(coarsest, tree.tet_vertices[tets, j], tree.tet_level[tets])
+    used = finest >= 0
+    return int((finest[used] - coarsest[used]).max())
+
+
+def voigt_green_strain(F):
+    Et = 0.5 * (np.swapaxes(F, -1, -2) @ F - np.eye(3))
+    return np.stack([Et[..., 0, 0], Et[..., 1, 1], Et[..., 2, 2], 2 * Et[..., 1, 2], 2 * Et[..., 0, 2],
+                     2 * Et[..., 0, 1]], axis=-1)
+
+
+def test_quadratic_field_is_reproduced_across_level_interfaces(tree, sim):
+    """Interpolation patch test on mixed cuts (level differences 1 and 2): with a quadratic
+    field on the degrees of freedom, the hanging nodes resolve onto it exactly and every
+    quadrature point of every active tet sees the field's exact Green strain."""
+    rng = np.random.default_rng(0)
+    X = tree.vertex_rest
+    seen = set()
+    for p2 in (0.0, 0.5, 0.7):
+        active = random_cut(tree, rng, p2=p2)
+        seen.add(level_differences(tree, active))
+        sim.set_active(active)
+        u, grad = quadratic_field(X, rng)
+        hanging = sim.active.vertex_hanging.to_numpy().astype(bool)
+        assert hanging.any()
+        x = X + u
+        x[hanging] += 0.1   # wrong on purpose: the constraint must put them back
+        sim.set_positions(x)
+        assert np.abs(sim.state.x.to_numpy()[hanging] - (X + u)[hanging]).max() < ROUNDOFF
+        sim.compute_forces()
+        measured = sim.element.point_strain.to_numpy()
+        tets = np.flatnonzero(active)
+        corners = X[tree.tet_vertices[tets]]
+        for q, l in enumerate(shape.QUADRATURE_BARY):
+            exact = voigt_green_strain(np.eye(3) + grad(np.einsum("k,tkd->td", l, corners)))
+            assert np.abs(measured[tets, q] - exact).max() < ROUNDOFF
+    assert seen >= {1, 2}, f"the cuts must include level differences of 1 and 2, saw {seen}"
+
+
+def test_forces_are_minus_the_gradient_of_the_constrained_energy(tree, sim):
+    rng = np.random.default_rng(1)
+    sim.set_active(random_cut(tree, rng))
+    X = tree.vertex_rest
+    u, _ = quadratic_field(X, rng, 0.01)
+    x = X + u + 2e-3 * rng.normal(size=X.shape)
+    sim.set_positions(x)
+    x = sim.state.x.to_numpy()
+    forces = sim.constrained_forces()
+    used = sim.active.vertex_used.to_numpy().astype(bool)
+    hanging = sim.active.vertex_hanging.to_numpy().astype(bool)
+    dofs = np.flatnonzero(used & ~hanging)
+    masters = np.unique(tree.vertex_master[hanging])
+    picks = np.concatenate([rng.choice(np.intersect1d(dofs, masters), 6, replace=False), rng.choice(dofs, 4)])
+    h = 1e-6
+    scale = np.abs(forces[dofs]).max()
+    for i in picks:
+        for axis in range(3):
+            energies = []
+            for sign in (1, -1):
+                y = x.copy()
+                y[i, axis] += sign * h
+                sim.set_positions(y)          # the hanging nodes follow their masters
+                energies.append(sim.elastic_energy())
+            gradient = (energies[0] - energies[1]) / (2 * h)
+            assert forces[i, axis] == pytest.approx(-gradient, rel=1e-5, abs=1e-7 * scale), (i, axis)
+    assert np.abs(forces[hanging]).max() == 0.0, "forces on hanging nodes must have gone to the masters"
+
+
+def force_refine(sim, tets):
+    """Refine the given active tets through the switcher's own apply step."""
+    marks = sim.switcher.tet_switch.to_numpy()
+    marks[tets] = 1
+    sim.switcher.tet_switch.from_numpy(marks)
+    sim.switcher.apply_switches()
+    sim.switcher.clear_coarsen_marks()
+    sim.active.rebuild()
+
+
+def test_refinement_keeps_the_displacement_field_and_the_small_strain_energy(tree, sim):
+    """The children's new nodes take the parent's quadratic interpolant: every node that
+    existed keeps its position, the new ones lie on the parent's field, and the elastic
+    energy (small strain: StVK's quartic terms are 1e-6 of it) is unchanged."""
+    rng = np.random.default_rng(2)
+    X = tree.vertex_rest
+    sim.set_active(random_cut(tree, rng, p1=0.3, p2=0.3))
+    x = X + 1e-6 * np.sin(3 * X[:, [1, 2, 0]]) + 1e-6 * rng.normal(size=X.shape)  # any field, not quadratic
+    sim.set_positions(x)
+    before = sim.state.x.to_numpy()
+    needed_before = (sim.active.vertex_used.to_numpy() | sim.active.vertex_hanging.to_numpy()).astype(bool)
+    energy_before = sim.elastic_energy()
+    active = sim.state.tet_active.to_numpy().astype(bool)
+    coarse = np.flatnonzero(active & (tree.tet_level < tree.finest_level))
+    chosen = rng.choice(coarse, max(1, len(coarse) // 3), replace=False)
+    force_refine(sim, chosen)
+    after = sim.state.x.to_numpy()
+    assert np.array_equal(after[needed_before], before[needed_before]), "existing nodes must not move"
+    for t in chosen:   # the children's nodes lie on the parent's quadratic field
+        children = np.arange(tree.tet_first_child[t], tree.tet_first_child[t] + 8)
+        nodes = np.unique(tree.tet_nodes[children])
+        l = np.array([np.linalg.solve(np.vstack([X[tree.tet_vertices[t]].T, np.ones(4)]), np.append(X[n], 1.0))
+                      for n in nodes])
+        interpolant = shape.shape_values(l) @ before[tree.tet_nodes[t]]
+        assert np.abs(after[nodes] - interpolant).max() < ROUNDOFF
+    assert sim.elastic_energy() == pytest.approx(energy_before, rel=1e-5)
+
+
+def closed_surface(tree, sim):
+    """Every edge of the drawn surface is shared by exactly two triangles."""
+    active = sim.state.tet_active.to_numpy().astype(bool)
+    needed = (sim.active.vertex_used.to_numpy() | sim.active.vertex_hanging.to_numpy()).astype(bool)
+    tris, _ = SurfaceBuilder(tree).triangles(active, needed)
+    edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return np.all(counts == 2)
+
+
+def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(tree, sim):
+    """A free run with random velocities and level switching: after every switch the active
+    set is a cut, the masses are positive and sum to rho V, every hanging node lies on its
+    coarse element's quadratic trace, its masters are maintained, and the surface is closed."""
+    rng = np.random.default_rng(3)
+    sim.reset(0)
+    X = tree.vertex_rest
+    v = np.outer(np.sin(np.pi * X[:, 0]), rng.normal(size=3)) * 0.5 + X @ rng.normal(size=(3, 3)) * 0.3
+    sim.set_velocities(v)
+    options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.5, recovery_tol=0.1)
+    dt = 2e-5
+    body_mass = RHO * tree.tet_rest_volume[tree.tet_level == 0].sum()
+    refinements = coarsenings = 0
+    for step in range(400):
+        r, c = sim.switch_levels(options)
+        refinements, coarsenings = refinements + r, coarsenings + c
+        if r or c:
+            active = sim.state.tet_active.to_numpy().astype(bool)
+            leaves = np.arange(tree.level_tet_start[-1], tree.tet_count)
+            hits = np.zeros(len(leaves), dtype=int)
+            t = leaves.copy()
+            for _ in range(tree.level_count):
+                hits += active[np.maximum(t, 0)] & (t >= 0)
+                t = np.where(t >= 0, tree.tet_parent[np.maximum(t, 0)], -1)
+            assert np.all(hits == 1), "not a cut"
+            m = sim.active.vertex_mass.to_numpy()
+            used = sim.active.vertex_used.to_numpy().astype(bool)
+            hanging = sim.active.vertex_hanging.to_numpy().astype(bool)
+            assert m.sum() == pytest.approx(body_mass, rel=1e-12)
+            assert np.all(m[used & ~hanging] > 0)
+            x = sim.state.x.to_numpy()
+            trace = np.einsum("nj,njd->nd", tree.vertex_master_weight[hanging], x[tree.vertex_master[hanging]])
+            assert np.abs(trace - x[hanging]).max(initial=0.0) < ROUNDOFF
+            weighted = tree.vertex_master[hanging][tree.vertex_master_weight[hanging] != 0.0]
+            assert np.all(used[weighted] | hanging[weighted]), "a master is not maintained"
+            assert closed_surface(tree, sim)
+        sim.advance(dt)
+    assert refinements > 10 and coarsenings > 0, (refinements, coarsenings)
