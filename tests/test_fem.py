@@ -31,7 +31,7 @@ import taichi as ti
 
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
-from sim.elements import SIGMA_MIN, takes_svd_path
+from sim.elements import SIGMA_MIN, stable_pk1, takes_svd_path
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix, voigt_rotation)
 from sim.model import Constants
@@ -698,10 +698,11 @@ def test_inverted_element_recovers(random_tets, group):
     VISCOUS_TIME ~ 0.4 dt; dt = 0.4 of the stable step): det F is positive again within 20
     steps (measured: 1 or 2; the clamped-singular-value spring pushes with the full
     lambda_max(C)) and never inverts again; after INVERSION_STEPS (176 s; the isotropic
-    tet's strain decays from O(1) to 1.5e-8 in that time) positions are finite, the centroid
+    tet's strain decays from O(1) to 1.7e-8 in that time) positions are finite, the centroid
     has not moved (equal masses, zero momentum), every vertex is within 2 edges of it, and
-    the tet is back near its rest shape: |Green strain| < 1e-2 (measured 1.5e-8 isotropic,
-    <= 8e-4 anisotropic, where the tet keeps spinning, see the momentum test below)."""
+    the tet is back at rest in its rest shape: |Green strain| < 1e-6 (measured 1.7e-8
+    isotropic, <= 6.4e-12 anisotropic; before the clamped stress was made torque-free an
+    anisotropic tet kept spinning and its strain stayed at 3.6e-4 and 5.6e-4)."""
     body, sim = random_tets, random_tets.sim
     tet, ids, x = invert_one_tet(body, group)
     X = body.tree.vertex_rest
@@ -723,23 +724,19 @@ def test_inverted_element_recovers(random_tets, group):
     assert np.linalg.norm(x_end - centre, axis=1).max() < 2 * edge
     sim.compute_forces()
     strain = sim.state.tet_strain.to_numpy()[tet]
-    assert np.abs(strain).max() < 1e-2, strain
+    assert np.abs(strain).max() < 1e-6, strain
 
 
-ANISOTROPIC_TORQUE = pytest.mark.xfail(
-    strict=True, reason="known limitation: stable_pk1 clamps the singular values of F and then applies "
-    "the anisotropic StVK stress, so P F^T is not symmetric while an element is collapsed and the "
-    "element gains angular momentum (measured: 1.5 % and 18 % of sum m |x - c| |v|)")
-
-
-@pytest.mark.parametrize("group", [pytest.param("isotropic"), pytest.param("orthotropic", marks=ANISOTROPIC_TORQUE),
-                                   pytest.param("random_spd", marks=ANISOTROPIC_TORQUE)])
+@pytest.mark.parametrize("group", MATERIAL_GROUPS)
 def test_inversion_recovery_conserves_momentum(random_tets, group):
     """Released at rest, the inverted tet starts with P = L = 0; internal forces are
-    objective (torque-free when P F^T is symmetric), so P and L about the centroid stay 0
-    to round-off (ROUNDOFF of sum m |x - c| |v| at its largest) over 30 steps, the
-    inversion-safe SVD path included. True for isotropic C, where the clamped stress is
-    diagonal in the singular basis; xfail (strict) for anisotropic C, see the marker."""
+    objective and torque-free (P F^T symmetric, section 8 below), so P and L about the
+    centroid stay 0 to round-off (ROUNDOFF of sum m |x - c| |v| at its largest) over 30
+    steps, through the clamped SVD path, for isotropic and anisotropic C alike.
+    Measured: |L| <= 3.6e-13 isotropic, 3.0e-12 orthotropic, 2.6e-13 random SPD of that
+    scale (before the fix, which projects the clamped stress onto torque-free ones:
+    6.8e-12, 8.6e-3, 1.1e-2). What is left comes from steps on the SVD path with nothing
+    clamped, whose stress is ti.svd's U Sigma V^T put into StVK (off by its error, ~1e-8)."""
     body, sim = random_tets, random_tets.sim
     tet, ids, _ = invert_one_tet(body, group)
     m = sim.active.vertex_mass.to_numpy()[ids]
@@ -751,4 +748,166 @@ def test_inversion_recovery_conserves_momentum(random_tets, group):
         momenta.append(np.concatenate([(m[:, None] * v).sum(axis=0), (m[:, None] * np.cross(r, v)).sum(axis=0)]))
         scale = max(scale, (m * np.linalg.norm(r, axis=1) * np.linalg.norm(v, axis=1)).sum())
     momenta = np.array(momenta)
-    assert np.abs(momenta).max() < ROUNDOFF * scale, f"(P, L) per step:\n{momenta}"
+    assert np.abs(momenta).max() < ROUNDOFF * scale, (
+        f"max |(P, L)| = {np.abs(momenta).max() / scale:.2e} of {scale:.3g}; (P, L) per step:\n{momenta}")
+
+
+# ---------------------------------------------------------------------------
+# 8. The inversion-safe stress, point by point
+
+@ti.kernel
+def _stable_pk1_kernel(F: ti.types.ndarray(), C: ti.types.ndarray(), stiffness: ti.types.ndarray(),
+                       P: ti.types.ndarray()):
+    for n in range(F.shape[0]):
+        Fn = ti.Matrix.zero(float, 3, 3)
+        Cn = ti.Matrix.zero(float, 6, 6)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            Fn[i, j] = F[n, i, j]
+        for i in ti.static(range(6)):
+            for j in ti.static(range(6)):
+                Cn[i, j] = C[n, i, j]
+        Pn = stable_pk1(Fn, Cn, stiffness[n])
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            P[n, i, j] = Pn[i, j]
+
+
+def stable_pk1_taichi(F, C):
+    """(N, 3, 3) stable_pk1(F[n], C[n], lambda_max(C[n])) through a Taichi kernel (f64 here)."""
+    F, C = np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(C, dtype=np.float64)
+    P = np.zeros_like(F)
+    _stable_pk1_kernel(F, C, np.ascontiguousarray(np.linalg.eigvalsh(C).max(axis=1)), P)
+    return P
+
+
+def proper_svd(F):
+    """(N, 3, 3) F = U diag(s) V^T with U, V proper rotations and the sign of det F in s[:, 2] (Taichi's convention)."""
+    U, s, Vt = np.linalg.svd(F)
+    V = np.swapaxes(Vt, 1, 2).copy()
+    for W in (U, V):
+        flip = np.linalg.det(W) < 0
+        W[flip, :, 2] *= -1
+        s[flip, 2] *= -1
+    return U, s, V
+
+
+def clamped_pk1(F, C):
+    """NumPy reference of the clamped stress before the torque is removed (stable_pk1's docstring, step 1):
+    F_hat S(F_hat) + U diag(k min(sigma - SIGMA_MIN, 0)) V^T, k = lambda_max(C)."""
+    U, s, V = proper_svd(F)
+    k = np.linalg.eigvalsh(C).max(axis=1)
+    F_hat = U @ (np.maximum(s, SIGMA_MIN)[:, :, None] * np.swapaxes(V, 1, 2))
+    E = green_strain(F_hat)
+    S = np.array([stress_tensor(Cn @ strain_voigt(En)) for Cn, En in zip(C, E)])
+    spring = U @ ((k[:, None] * np.minimum(s - SIGMA_MIN, 0.0))[:, :, None] * np.swapaxes(V, 1, 2))
+    return F_hat @ S + spring
+
+
+def torque_free_projection(P, F):
+    """Frobenius-nearest P' to each P with P' F^T symmetric: P minus its component along the
+    three constraint normals (skew parts of P F^T), by least squares (independent of the SVD)."""
+    out = np.empty_like(P)
+    for n in range(len(P)):
+        L = np.zeros((3, 9))
+        for row, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):
+            L[row, 3 * i:3 * i + 3] += F[n, j]
+            L[row, 3 * j:3 * j + 3] -= F[n, i]
+        p = P[n].ravel()
+        out[n] = (p - np.linalg.pinv(L) @ (L @ p)).reshape(3, 3)
+    return out
+
+
+def relative_torque(P, F):
+    """max |P F^T - F P^T| / (max |P| max |F|), per F."""
+    T = P @ np.swapaxes(F, 1, 2)
+    return np.abs(T - np.swapaxes(T, 1, 2)).max(axis=(1, 2)) / (np.abs(P).max(axis=(1, 2)) * np.abs(F).max(axis=(1, 2)))
+
+
+def clamped_singular_values(kind, rng, n):
+    """(n, 3) signed singular values (sign of det F last) with at least one below SIGMA_MIN."""
+    s = np.empty((n, 3))
+    s[:, 0] = rng.uniform(0.3, 1.5, n)
+    if kind == "inverted":  # det F < 0, |sigma_2| up to 1.2
+        s[:, 1], s[:, 2] = rng.uniform(0.3, 1.5, n), -rng.uniform(0.01, 1.2, n)
+    elif kind == "collapsed":  # det F > 0, sigma_2 in [0, SIGMA_MIN)
+        s[:, 1], s[:, 2] = rng.uniform(0.3, 1.5, n), rng.uniform(0.0, SIGMA_MIN - 0.01, n)
+    elif kind == "flat":  # det F ~ 0: sigma_2 exactly 0 or tiny, either sign
+        s[:, 1], s[:, 2] = rng.uniform(0.3, 1.5, n), rng.choice([0.0, 1e-9, -1e-9, 1e-6, -1e-6], n)
+    elif kind == "line":  # rank ~1: sigma_1, sigma_2 tiny or exactly 0
+        s[:, 1:] = rng.choice([0.0, 1e-6, -1e-6, 1e-4, -1e-4, 1e-2], (n, 2))
+    elif kind == "repeated":  # sigma_1 = +-sigma_2, both clamped
+        a = rng.uniform(0.01, 0.5, n)
+        s[:, 1], s[:, 2] = a, a * rng.choice([-1.0, 1.0], n)
+    else:  # "point": every sigma tiny
+        s[:] = rng.uniform(-1e-3, 1e-3, (n, 3))
+    return s
+
+
+def matrices_with_singular_values(s, rng):
+    return np.array([random_rotation(rng) @ np.diag(si) @ random_rotation(rng).T for si in s])
+
+
+ANISOTROPIC_SET = 8  # random SPD stiffnesses per test, plus the rotated orthotropic one
+
+
+CLAMPED_KINDS = ("inverted", "collapsed", "flat", "line", "repeated", "point")
+
+
+@pytest.mark.parametrize("kind", CLAMPED_KINDS)
+def test_clamped_stress_is_torque_free_for_anisotropic_C(taichi_f64, kind):
+    """For 300 seeded F = R1 diag(s) R2^T (R1, R2 random rotations) of each kind, inverted
+    (det F < 0) and near-degenerate ones included (see clamped_singular_values), all on the
+    clamped SVD path, and anisotropic C (8 random SPD and the rotated orthotropic one;
+    stiffness lambda_max(C)): stable_pk1 in f64 gives P F^T symmetric to round-off,
+    |P F^T - F P^T| < ROUNDOFF |P| |F| (measured <= 7.2e-16), so an element's internal
+    forces have zero net torque. The check has teeth: the clamped stress it replaces
+    (clamped_pk1) has a relative torque of 4.9e-2 to 9.2e-2 (median), asserted > 1e-2."""
+    rng = np.random.default_rng(30 + CLAMPED_KINDS.index(kind))
+    materials = [random_spd(rng) for _ in range(ANISOTROPIC_SET)] + [orthotropic_rotated()]
+    s = clamped_singular_values(kind, rng, 300)
+    F = matrices_with_singular_values(s, rng)
+    C = np.array([materials[n % len(materials)] for n in range(len(F))])
+    assert takes_svd_path(F).all() and np.all(s.min(axis=1) < SIGMA_MIN)
+    P = stable_pk1_taichi(F, C)
+    assert np.all(np.isfinite(P))
+    torque = relative_torque(P, F)
+    assert torque.max() < ROUNDOFF, f"largest relative torque {torque.max():.2e} at s = {s[np.argmax(torque)]}"
+    assert np.median(relative_torque(clamped_pk1(F, C), F)) > 1e-2
+
+
+def test_clamped_stress_is_the_nearest_torque_free_one_and_pushes_back_open(taichi_f64):
+    """For 600 seeded F with |singular values| at least 0.05 apart (so the singular frames
+    are well defined), half inverted (sigma_2 in [-0.55, -0.05]) and half collapsed
+    (sigma_1 in [0.3, 0.55], sigma_2 in [-0.25, 0.25]), and anisotropic C as above:
+    - P equals the Frobenius-nearest torque-free stress to the clamped one, computed
+      independently (numpy SVD, least squares; torque_free_projection of clamped_pk1), to
+      ROUNDOFF of |P| (measured 2.7e-14; the projection moves P by 5.8e-2 of |P|, median);
+    - the work along each principal stretch, P : u_i v_i^T, is that of the clamped stress
+      (to ROUNDOFF of |P|, measured 4.4e-14): the projection changes shear components only;
+    - it pushes the element back open: P : u_i v_i^T < 0 for every clamped sigma_i, so the
+      generalized force -P : u_i v_i^T raises sigma_i, un-inverting an inverted element
+      (sigma_2 < 0) and opposing further collapse of a squashed one (measured: at most
+      -0.20); F = 0 gives a finite, nonzero P."""
+    rng = np.random.default_rng(40)
+    materials = [random_spd(rng) for _ in range(ANISOTROPIC_SET)] + [orthotropic_rotated()]
+    n = 300
+    inverted = np.stack([rng.uniform(1.0, 1.5, n), rng.uniform(0.6, 0.95, n), -rng.uniform(0.05, 0.55, n)], axis=1)
+    collapsed = np.stack([rng.uniform(0.6, 1.5, n), rng.uniform(0.3, 0.55, n), rng.uniform(-0.25, 0.25, n)], axis=1)
+    s = np.concatenate([inverted, collapsed])
+    assert np.abs(np.diff(np.abs(s), axis=1)).min() >= 0.05
+    F = matrices_with_singular_values(s, rng)
+    C = np.array([materials[k % len(materials)] for k in range(len(F))])
+    P = stable_pk1_taichi(F, C)
+    P_clamped = clamped_pk1(F, C)
+    P_ref = torque_free_projection(P_clamped, F)
+    size = np.abs(P_ref).max(axis=(1, 2))
+    error = np.abs(P - P_ref).max(axis=(1, 2)) / size
+    assert error.max() < ROUNDOFF, f"largest |P - P_ref| / |P_ref| {error.max():.2e} at s = {s[np.argmax(error)]}"
+    U, sig, V = proper_svd(F)
+    assert np.abs(sig - s).max() < 1e-12
+    work = np.einsum("nij,nik,njk->nk", P, U, V)  # P : u_k v_k^T
+    work_clamped = np.einsum("nij,nik,njk->nk", P_clamped, U, V)
+    assert np.abs(work - work_clamped).max(axis=1).max() < ROUNDOFF * size.min()
+    clamped = s < SIGMA_MIN
+    assert clamped[:, 2].all() and work[clamped].max() < 0, work[clamped].max()
+    zero = stable_pk1_taichi(np.zeros((1, 3, 3)), C[:1])
+    assert np.all(np.isfinite(zero)) and np.abs(zero).max() > 0
