@@ -24,8 +24,11 @@ GRAVITY = 9.81
 
 
 def base_scene():
+    """The cantilever with linear elements: bench/run.py measures the paper's method as
+    results.md reports it (quadratic elements: bench/elements.py)."""
     from sim.loading import load_scene
-    return load_scene(CANTILEVER)
+    scene = load_scene(CANTILEVER)
+    return dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, element="linear"))
 
 
 def beam_dimensions(scene):

@@ -240,11 +240,11 @@ class Run:
                 f"or add viscosity")
 
     def deformation_speed(self, v=None):
-        """Largest speed of an active tet's vertex relative to the mean velocity of its four, m/s."""
+        """Largest speed of an active tet's node relative to the mean velocity of its nodes, m/s."""
         v = self.snapshot().v if v is None else v
         active = np.flatnonzero(self.snapshot().tet_active)
-        corners = v[self.tree.tet_vertices[active]]
-        relative = corners - corners.mean(axis=1, keepdims=True)
+        nodes = v[(self.tree.tet_nodes if self.tree.quadratic else self.tree.tet_vertices)[active]]
+        relative = nodes - nodes.mean(axis=1, keepdims=True)
         return float(np.sqrt(np.max(np.sum(relative ** 2, axis=2), initial=0.0)))
 
     def inverted_fraction(self, x=None):

@@ -202,7 +202,7 @@ class Levels:
     switch_interval: steps between level-switching passes (strains change little in one step).
     """
     count: int = 3
-    element: str = "linear"
+    element: str = "quadratic"
     mode: str = "adaptive"
     uniform_level: int | None = None
     start_level: int = 0

@@ -92,7 +92,9 @@ class LevelSwitcher:
     # ------------------------------------------------------------ indicators
     @ti.kernel
     def recover_nodal_strain(self):
-        """Volume-weighted nodal average of the active tets' strains (Zienkiewicz-Zhu style),
+        """Volume-weighted nodal average of the active tets' strains at each vertex (Zienkiewicz-Zhu
+        style): their constant strains (linear), their own strain fields at that corner
+        (quadratic: the strain varies linearly inside, so a tet's mean is no nodal value);
         and the largest strain component of the active set."""
         per = ti.static(self.element.node_count)
         self.strain_scale[None] = 0.0
@@ -103,9 +105,16 @@ class LevelSwitcher:
             largest = 0.0  # of the incident tets' strains: one atomic per vertex, not per tet
             for e in range(self.active.vertex_node_start[i], self.active.vertex_node_start[i + 1]):
                 t = self.active.active_list[self.active.vertex_nodes[e] // per]
-                strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
-                weight += self.model.tet_rest_volume[t]
                 largest = ti.max(largest, ti.abs(self.state.tet_strain[t]).max())
+                if ti.static(self.model.quadratic):
+                    # the incident tets' own strain fields at this corner (edge nodes get none)
+                    j = self.active.vertex_nodes[e] % per
+                    if j < 4:
+                        strain += self.model.tet_rest_volume[t] * self.element.corner_strain(t, j)
+                        weight += self.model.tet_rest_volume[t]
+                else:
+                    strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
+                    weight += self.model.tet_rest_volume[t]
             self.node_strain[i] = strain
             self.node_weight[i] = weight
             ti.atomic_max(self.strain_scale[None], largest)
@@ -125,12 +134,16 @@ class LevelSwitcher:
 
     @ti.func
     def _recovery_ok(self, t, e, threshold):
-        """Every corner's recovered strain lies within ``threshold`` of the tet's own."""
+        """Every corner's recovered strain lies within ``threshold`` of the tet's own there: its
+        constant strain e (linear), its own field at that corner (quadratic)."""
         ok = 1
         for j in ti.static(range(4)):
             i = self.model.tet_vertices[t][j]
             if self.node_weight[i] > 0.0:
-                d = self.node_strain[i] / self.node_weight[i] - e
+                own = e
+                if ti.static(self.model.quadratic):
+                    own = self.element.corner_strain(t, j)
+                d = self.node_strain[i] / self.node_weight[i] - own
                 if ti.abs(d).max() > threshold:
                     ok = 0
         return ok

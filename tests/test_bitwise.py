@@ -1,13 +1,14 @@
 """Runs repeat bitwise: the default cantilever against a recorded reference, and after ``reset``.
 
 The reference (tests/data/cantilever_30_frames.npz) was recorded before the ``sim/``
-restructuring (issue 12) and must keep coming out bitwise: a change that alters any
-result shows up here. Bitwise holds for one build on one processor (Taichi compiles with
+restructuring (issue 12), with the linear elements that were then the default, and must
+keep coming out bitwise: a change that alters any result of the linear path shows up here. Bitwise holds for one build on one processor (Taichi compiles with
 fast math for the host's instruction set), so on another processor the run is compared
 with a tolerance instead, and the test says so. Regenerate deliberately, when a change is
 meant to alter results, with ``python tests/test_bitwise.py --record`` and say why in the
 commit.
 """
+import dataclasses
 import hashlib
 import json
 import os
@@ -40,6 +41,11 @@ def machine_signature():
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def linear(scene):
+    """The scene with the paper's linear elements (the reference's element order)."""
+    return dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, element="linear"))
+
+
 def run_rows(run, frames):
     """Stats rows of ``frames`` frames without the wall-time column."""
     rows = []
@@ -55,7 +61,7 @@ def cantilever():
     ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
     from sim.loading import load_scene
     from sim.runner import Run
-    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    scene = linear(load_scene(os.path.join(ROOT, "scenes", "cantilever.py")))
     return Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(prefix="bitwise-cache-"),
                log=lambda *a: None)
 
@@ -100,7 +106,7 @@ def record():
     sys.path.insert(0, ROOT)
     from sim.loading import load_scene
     from sim.runner import Run
-    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    scene = linear(load_scene(os.path.join(ROOT, "scenes", "cantilever.py")))
     run = Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(), log=lambda *a: None)
     rows = run_rows(run, FRAMES)
     snap = run.snapshot()

@@ -1,4 +1,5 @@
-"""The default cantilever, adaptive against the uniform finest run (paper Fig. 2, issue 6).
+"""The default cantilever with the paper's linear elements, adaptive against the uniform
+finest run (paper Fig. 2, issue 6). Quadratic switching: tests/test_adaptive_quadratic.py.
 
 Both runs use the real precomputed constants and ranges and the same frames; the
 adaptive one uses the recovery indicator (Levels.recovery_tol), without which coarse tets
@@ -38,7 +39,8 @@ def runs(tmp_path_factory):
     ti.init(arch=ti.cpu, log_level=ti.WARN)
     cache = str(tmp_path_factory.mktemp("cache"))
     base = load_scene("scenes/cantilever.py")
-    base = dataclasses.replace(base, simulation=dataclasses.replace(base.simulation, frames=FRAMES))
+    base = dataclasses.replace(base, simulation=dataclasses.replace(base.simulation, frames=FRAMES),
+                               levels=dataclasses.replace(base.levels, element="linear"))
     uniform = dataclasses.replace(base, levels=dataclasses.replace(base.levels, mode="uniform"))
     adaptive = dataclasses.replace(base, levels=dataclasses.replace(base.levels, mode="adaptive", recovery_tol=0.1))
     return tip_history(uniform, cache), tip_history(adaptive, cache)

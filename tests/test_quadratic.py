@@ -373,3 +373,92 @@ def test_displacement_error_converges_at_the_element_order_s_rate(order, cells, 
     errors = [static_solve(*box_mesh((n, n, n), (1.0, 1.0, 1.0)), order, C, lam, mu) for n in cells]
     rate = -np.polyfit(np.log(cells), np.log(errors), 1)[0]
     assert rate >= min_rate, f"order {order}: errors {errors}, rate {rate:.2f}"
+
+
+# ------------------------------------------------------------------ anisotropy and bending isotropy
+def twin_operators(tree, C, level=0):
+    """Assembled stiffness (numpy twin of the kernel, which the tests above tie to it) and the
+    HRZ lumped mass vector of one uniform quadratic level, over all vertex DOFs."""
+    import scipy.sparse
+    tets = tree.tet_level == level
+    nodes = tree.tet_nodes[tets]
+    N = tree.vertex_count
+    K = shape.stiffness_matrix(tree.tet_Dm_inv[tets], tree.tet_rest_volume[tets], C)
+    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
+    A = scipy.sparse.csr_matrix((K.reshape(-1), (np.repeat(dofs, 30, axis=1).reshape(-1), np.tile(dofs, (1, 30)).reshape(-1))),
+                                shape=(3 * N, 3 * N))
+    mass = np.zeros(N)
+    np.add.at(mass, nodes, RHO * tree.tet_rest_volume[tets][:, None] * shape.HRZ_MASS_FRACTIONS)
+    return A, mass, np.unique(nodes)
+
+
+def test_rotated_orthotropic_twin_sags_as_scikit_fem_predicts():
+    """Paper Fig. 3's pair on one quadratic level: the ratio of the tip sags of the rotated and
+    the original fibre directions, from the project's operator and from scikit-fem on the same
+    mesh, agree within 1 %."""
+    import scipy.sparse.linalg
+
+    from sim.loading import load_scene
+    original = load_scene("scenes/anisotropic_block.py")
+    rotated = load_scene("scenes/anisotropic_block_rotated.py")
+    g = original.geometry
+    tree = build_hierarchy(*box_mesh(g.cells, g.size), 1, quadratic=True)
+    X = tree.vertex_rest
+    fixed = original.simulation.fixed(X)
+    tip = X[:, 0] >= g.size[0] - 1e-9
+    sags = {}
+    for name, scene in dict(original=original, rotated=rotated).items():
+        A, mass, nodes = twin_operators(tree, scene.material.C)
+        load = np.zeros((tree.vertex_count, 3))
+        load[:, 1] = -9.81 * mass
+        free_nodes = nodes[~fixed[nodes]]
+        free = (3 * free_nodes[:, None] + np.arange(3)).reshape(-1)
+        u = np.zeros(3 * tree.vertex_count)
+        u[free] = scipy.sparse.linalg.spsolve(A[free][:, free].tocsc(), load.reshape(-1)[free])
+        reference = static_displacement(X, tree.tet_vertices, scene.material.C, load, fixed, order=2,
+                                        edge_nodes=tree.tet_nodes[:, 4:])
+        on_tip = tip & (mass > 0)
+        sags[name] = (-u.reshape(-1, 3)[on_tip, 1].mean(), -reference[on_tip, 1].mean())
+    ratio = sags["rotated"][0] / sags["original"][0]
+    reference_ratio = sags["rotated"][1] / sags["original"][1]
+    assert ratio > 3.0, f"fibres across the beam must sag much more: ratio {ratio:.2f}"
+    assert ratio == pytest.approx(reference_ratio, rel=0.01), (ratio, reference_ratio)
+
+
+def bending_frequencies(tree, C, level):
+    """The two lowest angular frequencies of the clamped square-section beam (its y and z bending)."""
+    import scipy.linalg
+    A, mass, nodes = twin_operators(tree, C, level) if tree.quadratic else linear_operators(tree, C, level)
+    free_nodes = nodes[~(tree.vertex_rest[nodes, 0] <= 1e-9)]
+    free = (3 * free_nodes[:, None] + np.arange(3)).reshape(-1)
+    m = np.repeat(mass[free_nodes], 3)
+    K = A[free][:, free].toarray()
+    omega2 = scipy.linalg.eigh(K / np.sqrt(m)[:, None] / np.sqrt(m)[None, :], eigvals_only=True, subset_by_index=[0, 1])
+    return np.sqrt(omega2)
+
+
+def linear_operators(tree, C, level):
+    import scipy.sparse
+    tets = tree.tet_level == level
+    nodes = tree.tet_vertices[tets]
+    B = shape.strain_matrix(shape.barycentric_gradients(tree.tet_Dm_inv[tets]))
+    K = tree.tet_rest_volume[tets][:, None, None] * np.swapaxes(B, 1, 2) @ C @ B
+    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
+    A = scipy.sparse.csr_matrix((K.reshape(-1), (np.repeat(dofs, 12, axis=1).reshape(-1), np.tile(dofs, (1, 12)).reshape(-1))),
+                                shape=(3 * tree.vertex_count, 3 * tree.vertex_count))
+    mass = np.zeros(tree.vertex_count)
+    np.add.at(mass, nodes, 0.25 * RHO * tree.tet_rest_volume[tets][:, None])
+    return A, mass, np.unique(nodes)
+
+
+def test_square_section_bends_alike_in_both_directions_with_quadratic_tets():
+    """A square-section cantilever has two equal first bending frequencies. Kuhn meshes are
+    not symmetric between y and z, and linear tets split the pair by several percent; with
+    quadratic tets on the same mesh they agree within 0.2 %."""
+    C = isotropic_stiffness(E, NU)
+    vertices, tets = box_mesh(CELLS, SIZE)
+    quadratic = bending_frequencies(build_hierarchy(vertices, tets, 1, quadratic=True), C, 0)
+    linear = bending_frequencies(build_hierarchy(vertices, tets, 2), C, 1)
+    split = lambda w: abs(w[1] - w[0]) / w.mean()  # noqa: E731
+    assert split(quadratic) < 2e-3, f"quadratic split {split(quadratic):.2%}: {quadratic}"
+    assert split(linear) > 5 * split(quadratic), f"linear split {split(linear):.2%} vs quadratic {split(quadratic):.2%}"

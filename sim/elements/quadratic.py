@@ -28,8 +28,16 @@ class QuadraticTet:
         return ti.select(j < 4, CORNER_MASS_FRACTION, EDGE_MASS_FRACTION)
 
     @ti.func
-    def _shape_gradients(self, t, q):
-        """(10, 3) gradients of N_a at quadrature point q, 1/m."""
+    def _quadrature_point(self, q):
+        """Barycentric coordinates of quadrature point q: A on corner q, B elsewhere."""
+        l = ti.Vector.zero(float, 4)
+        for i in ti.static(range(4)):
+            l[i] = ti.select(i == q, QUADRATURE_A, QUADRATURE_B)
+        return l
+
+    @ti.func
+    def _shape_gradients(self, t, l):
+        """(10, 3) gradients of N_a at barycentric coordinates l (a 4-vector), 1/m."""
         Dm_inv = self.model.tet_Dm_inv[t]
         g = ti.Matrix.zero(float, 4, 3)
         for c in ti.static(range(3)):
@@ -38,15 +46,12 @@ class QuadraticTet:
             g[0, c] = -(Dm_inv[0, c] + Dm_inv[1, c] + Dm_inv[2, c])
         G = ti.Matrix.zero(float, 10, 3)
         for i in ti.static(range(4)):
-            l_i = ti.select(i == q, QUADRATURE_A, QUADRATURE_B)
             for c in ti.static(range(3)):
-                G[i, c] = (4.0 * l_i - 1.0) * g[i, c]
+                G[i, c] = (4.0 * l[i] - 1.0) * g[i, c]
         for k in ti.static(range(6)):
             i, j = EDGES[k]
-            l_i = ti.select(i == q, QUADRATURE_A, QUADRATURE_B)
-            l_j = ti.select(j == q, QUADRATURE_A, QUADRATURE_B)
             for c in ti.static(range(3)):
-                G[4 + k, c] = 4.0 * (l_i * g[j, c] + l_j * g[i, c])
+                G[4 + k, c] = 4.0 * (l[i] * g[j, c] + l[j] * g[i, c])
         return G
 
     @ti.func
@@ -61,12 +66,21 @@ class QuadraticTet:
         return out
 
     @ti.func
+    def corner_strain(self, t, c):
+        """Green strain (Voigt) of tet t's own field at its corner c (the strain varies linearly
+        over a quadratic element; the recovery indicator compares these across elements)."""
+        l = ti.Vector.zero(float, 4)
+        for i in ti.static(range(4)):
+            l[i] = ti.select(i == c, 1.0, 0.0)
+        return strain_voigt(green_strain(self._gather(t, self.state.x) @ self._shape_gradients(t, l)))
+
+    @ti.func
     def strain(self, t):
         """Mean Green strain (Voigt) of the 4 quadrature points at the current positions."""
         X = self._gather(t, self.state.x)
         mean = ti.Vector.zero(float, 6)
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            mean += QUADRATURE_WEIGHT * strain_voigt(green_strain(X @ self._shape_gradients(t, q)))
+            mean += QUADRATURE_WEIGHT * strain_voigt(green_strain(X @ self._shape_gradients(t, self._quadrature_point(q))))
         return mean
 
     @ti.func
@@ -80,7 +94,7 @@ class QuadraticTet:
         forces = ti.Matrix.zero(float, 3, 10)
         mean = ti.Vector.zero(float, 6)
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            G = self._shape_gradients(t, q)
+            G = self._shape_gradients(t, self._quadrature_point(q))
             F = X @ G
             e = strain_voigt(green_strain(F))
             self.point_strain[t, q] = e
@@ -98,6 +112,6 @@ class QuadraticTet:
         C = self.model.constants_C[self.model.tet_constants[t]]
         total = 0.0
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            e = strain_voigt(green_strain(X @ self._shape_gradients(t, q)))
+            e = strain_voigt(green_strain(X @ self._shape_gradients(t, self._quadrature_point(q))))
             total += QUADRATURE_WEIGHT * 0.5 * e.dot(C @ e)
         return self.model.tet_rest_volume[t] * total
