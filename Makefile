@@ -6,9 +6,11 @@ STAMP := $(VENV)/.requirements-installed
 
 .PHONY: demo test bench info clean
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	# the project itself, editable: scene files run from any folder (pyproject.toml says why)
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -17,6 +17,7 @@ from sim.model import Constants
 from sim.simulator import Simulator
 from sim.surface import SurfaceBuilder
 from sim.switching import SwitchingOptions
+from tests.test_adaptive import assert_cut
 
 E, NU, RHO = 1.0e5, 0.3, 1000.0
 LEVELS = 3
@@ -205,14 +206,7 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
         r, c = sim.switch_levels(options)
         refinements, coarsenings = refinements + r, coarsenings + c
         if r or c:
-            active = sim.state.tet_active.to_numpy().astype(bool)
-            leaves = np.arange(tree.level_tet_start[-1], tree.tet_count)
-            hits = np.zeros(len(leaves), dtype=int)
-            t = leaves.copy()
-            for _ in range(tree.level_count):
-                hits += active[np.maximum(t, 0)] & (t >= 0)
-                t = np.where(t >= 0, tree.tet_parent[np.maximum(t, 0)], -1)
-            assert np.all(hits == 1), "not a cut"
+            assert_cut(tree, sim.state.tet_active.to_numpy().astype(bool))
             m = sim.active.vertex_mass.to_numpy()
             used = sim.active.vertex_used.to_numpy().astype(bool)
             hanging = sim.active.vertex_hanging.to_numpy().astype(bool)

@@ -1,0 +1,33 @@
+"""A scene file anywhere runs (issue 19): the README's example scene, copied as written into a
+temporary folder, runs as ``python my_scene.py`` and loads through ``python main.py my_scene.py``
+from there. It needs the project installed in the virtual environment, as `make test` does."""
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TIMEOUT = 300  # s: compiling the kernels is most of it
+
+
+def readme_scene():
+    """The Python block of the README's "Writing a scene" section."""
+    with open(os.path.join(ROOT, "README.md")) as handle:
+        text = handle.read()
+    section = text[text.index("## Writing a scene"):]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+
+
+def run(args, cwd):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}   # nothing but the installed project
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+
+
+def test_the_readme_scene_runs_from_any_folder(tmp_path):
+    (tmp_path / "my_scene.py").write_text(readme_scene())
+    done = run(["my_scene.py", "--headless", "--frames", "1", "--renderer", "null", "--out", "out"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "out" / "stats.csv").read_text().count("\n") == 2, "a header and one frame"
+    info = run([os.path.join(ROOT, "main.py"), "my_scene.py", "--info"], tmp_path)
+    assert info.returncode == 0, info.stderr
+    assert "scene my_scene: one line for --list" in info.stdout
