@@ -67,9 +67,12 @@ class LevelSwitcher:
         self.node_weight = ti.field(float, N)
         self.strain_scale = ti.field(float, ())
         self.tally = ti.field(ti.i32, len(Tally))
+        self.node_switched = ti.field(ti.i32, N)               # a node of a switched family this pass
+        self.momentum = ti.Vector.field(3, float, 4)           # linear, angular: before, then after
 
     def reset(self):
         self.tet_switch.fill(0)
+        self.node_switched.fill(0)
         self.node_strain.fill(0.0)
         self.node_weight.fill(0.0)
 
@@ -84,10 +87,81 @@ class LevelSwitcher:
         tally = self.tally.to_numpy()
         result = SwitchResult(int(tally[Tally.REFINED]), int(tally[Tally.COARSENED]))
         if result.switched:
+            self._measure_momentum(0)
             self.apply_switches()
             self.clear_coarsen_marks()
             self.active.rebuild()
+            self._measure_momentum(1)
+            self._restore_momentum()
+            self.node_switched.fill(0)
+            self.active.resolve_hanging_kernel()
         return result
+
+    # ------------------------------------------------------------ momentum across a switch
+    @ti.kernel
+    def _measure_momentum(self, after: ti.i32):
+        """Linear and angular momentum (about the origin) of the degrees of freedom."""
+        p = ti.Vector.zero(float, 3)
+        l = ti.Vector.zero(float, 3)
+        ti.loop_config(serialize=True)  # a fixed order: runs repeat bitwise
+        for k in range(self.active.counts[Count.FREE]):
+            i = self.active.free_list[k]
+            mv = self.active.vertex_mass[i] * self.state.v[i]
+            p += mv
+            l += self.state.x[i].cross(mv)
+        self.momentum[2 * after] = p
+        self.momentum[2 * after + 1] = l
+
+    @ti.func
+    def _rigid_set(self, only_switched):
+        """Mass, centre of mass and inertia about it of the free nodes (only the switched ones,
+        or all); two passes, so that f32 sums of positions far from the centre do not cancel."""
+        mass = 0.0
+        first = ti.Vector.zero(float, 3)
+        ti.loop_config(serialize=True)  # a fixed order: runs repeat bitwise
+        for k in range(self.active.counts[Count.FREE]):
+            i = self.active.free_list[k]
+            if self.node_switched[i] or not only_switched:
+                mass += self.active.vertex_mass[i]
+                first += self.active.vertex_mass[i] * self.state.x[i]
+        c = first / ti.max(mass, 1e-30)
+        inertia = ti.Matrix.zero(float, 3, 3)
+        ti.loop_config(serialize=True)
+        for k in range(self.active.counts[Count.FREE]):
+            i = self.active.free_list[k]
+            if self.node_switched[i] or not only_switched:
+                r = self.state.x[i] - c
+                inertia += self.active.vertex_mass[i] * (r.dot(r) * ti.Matrix.identity(float, 3) - r.outer_product(r))
+        return mass, c, inertia
+
+    @ti.func
+    def _well_posed(self, mass, inertia):
+        """A set of nodes that can take a rotation: some mass, and not (nearly) on one line
+        (a collinear set has a zero principal moment; det / tr^3 is 1/27 for a round one)."""
+        return mass > 0.0 and inertia.determinant() > 1e-4 * inertia.trace() ** 3
+
+    @ti.kernel
+    def _restore_momentum(self):
+        """Lumped masses change when elements switch (a parent's node masses differ from what
+        its children give them), so interpolated velocities alone move linear and angular
+        momentum. Put both back with a rigid-body velocity a + w x (x - c) on the free nodes
+        of the switched families (DESIGN 3.1), or on all free nodes where those few are
+        (nearly) collinear: a from the linear, w from the angular defect."""
+        mass, c, inertia = self._rigid_set(1)
+        only_switched = 1
+        if not self._well_posed(mass, inertia):
+            mass, c, inertia = self._rigid_set(0)
+            only_switched = 0
+        if self._well_posed(mass, inertia):
+            dp = self.momentum[0] - self.momentum[2]
+            dl = self.momentum[1] - self.momentum[3]
+            a = dp / mass
+            w = inertia.inverse() @ (dl - c.cross(dp))
+            ti.loop_config(serialize=True)
+            for k in range(self.active.counts[Count.FREE]):
+                i = self.active.free_list[k]
+                if self.node_switched[i] or not only_switched:
+                    self.state.v[i] += a + w.cross(self.state.x[i] - c)
 
     # ------------------------------------------------------------ indicators
     @ti.kernel
@@ -243,6 +317,8 @@ class LevelSwitcher:
                 c0 = self.model.tet_first_child[t]
                 for j in range(8):
                     self.state.tet_active[c0 + j] = 1
+                    for n in ti.static(range(self.element.node_count)):
+                        self.node_switched[self.element.tet_nodes[c0 + j][n]] = 1
                     if ti.static(self.model.quadratic):   # new: the children's edge nodes
                         for n in ti.static(range(4, 10)):
                             i = self.element.tet_nodes[c0 + j][n]
@@ -262,6 +338,8 @@ class LevelSwitcher:
             if p >= 0 and self.tet_switch[p] == Switch.COARSEN:
                 self.state.tet_active[t] = 0
                 self.state.tet_active[p] = 1
+                for n in ti.static(range(self.element.node_count)):   # the child's nodes hold the parent's
+                    self.node_switched[self.element.tet_nodes[t][n]] = 1
 
     @ti.kernel
     def clear_coarsen_marks(self):

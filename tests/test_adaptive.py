@@ -74,10 +74,15 @@ def assert_cut(tree, active):
     assert np.all(hits == 1), f"{np.sum(hits != 1)} leaves not covered exactly once"
 
 
-def momentum(sim):
+def momentum(sim, angular=False):
+    """Linear momentum of the degrees of freedom, or with angular=True both, (6,)."""
     m, v = sim.active.vertex_mass.to_numpy(), sim.state.v.to_numpy()
     dof = (sim.active.vertex_used.to_numpy() == 1) & (sim.active.vertex_hanging.to_numpy() == 0)
-    return (m[dof, None] * v[dof]).sum(axis=0)
+    p = (m[dof, None] * v[dof]).sum(axis=0)
+    if not angular:
+        return p
+    x = sim.state.x.to_numpy()
+    return np.concatenate([p, np.cross(x[dof], m[dof, None] * v[dof]).sum(axis=0)])
 
 
 def assert_hanging_on_midpoints(tree, sim):
@@ -99,11 +104,10 @@ def random_velocities(tree, seed, scale):
 
 def test_random_run_keeps_cut_mass_momentum_and_midpoints(tree, free_sim):
     """A long free run with random velocities: after every switch the active set is a cut,
-    total mass is rho V, every hanging vertex sits on its parent edge's midpoint; linear
-    momentum is unchanged by refinements to round-off (children take the parent's affine
-    velocity field, and lumped masses pass back exactly) and by coarsenings within 2% of
-    the momentum scale (the removed vertices' velocities are replaced by interpolation;
-    condition (iii) keeps that difference small)."""
+    total mass is rho V, every hanging vertex sits on its parent edge's midpoint; linear and
+    angular momentum are unchanged to round-off by every switch: lumped masses change when
+    elements switch, and a rigid-body velocity correction of the switched nodes puts both
+    back (before it, coarsenings moved momentum by up to 2 % of its scale)."""
     sim = free_sim
     sim.reset(0)
     sim.state.v.from_numpy(random_velocities(tree, 1, 0.5))
@@ -113,15 +117,15 @@ def test_random_run_keeps_cut_mass_momentum_and_midpoints(tree, free_sim):
     dt = stable_dt(tree)
     refinements = coarsenings = 0
     for step in range(600):
-        before = momentum(sim)
+        before = momentum(sim, angular=True)
         r, c = sim.switch_levels(options)
-        after = momentum(sim)
+        after = momentum(sim, angular=True)
         if r or c:
             assert_cut(tree, sim.state.tet_active.to_numpy().astype(bool))
             assert sim.active.vertex_mass.to_numpy().sum() == pytest.approx(body_mass, rel=1e-12)
             assert_hanging_on_midpoints(tree, sim)
-            tolerance = 1e-12 * scale if c == 0 else 0.02 * scale
-            assert np.abs(after - before).max() <= tolerance, (r, c, before, after)
+            # f64 round-off; the lever arm of the angular part is at most the body length, 1 m
+            assert np.abs(after - before).max() <= 1e-11 * scale, (r, c, before, after)
         refinements += r
         coarsenings += c
         sim.advance(dt)

@@ -17,7 +17,7 @@ from sim.model import Constants
 from sim.simulator import Simulator
 from sim.surface import SurfaceBuilder
 from sim.switching import SwitchingOptions
-from tests.test_adaptive import assert_cut
+from tests.test_adaptive import assert_cut, momentum
 
 E, NU, RHO = 1.0e5, 0.3, 1000.0
 LEVELS = 3
@@ -192,20 +192,29 @@ def closed_surface(tree, sim):
 def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(tree, sim):
     """A free run with random velocities and level switching: after every switch the active
     set is a cut, the masses are positive and sum to rho V, every hanging node lies on its
-    coarse element's quadratic trace, its masters are maintained, and the surface is closed."""
+    coarse element's quadratic trace, its masters are maintained, the surface is closed, and
+    linear and angular momentum are unchanged to round-off (the rigid-body correction); the
+    kinetic energy change of one switch is measured and stays below 5 %."""
     rng = np.random.default_rng(3)
     sim.reset(0)
     X = tree.vertex_rest
-    v = np.outer(np.sin(np.pi * X[:, 0]), rng.normal(size=3)) * 0.5 + X @ rng.normal(size=(3, 3)) * 0.3
+    # small enough that strains oscillate about the coarse ranges (1 %): both kinds of switch happen
+    v = np.outer(np.sin(np.pi * X[:, 0]), rng.normal(size=3)) * 0.015 + X @ rng.normal(size=(3, 3)) * 0.009
     sim.set_velocities(v)
     options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.5, recovery_tol=0.1)
     dt = 2e-5
     body_mass = RHO * tree.tet_rest_volume[tree.tet_level == 0].sum()
     refinements = coarsenings = 0
+    scale = body_mass * np.abs(v).max()
+    worst_kinetic = 0.0
     for step in range(400):
+        p_before, k_before = momentum(sim, angular=True), sim.kinetic_energy()
         r, c = sim.switch_levels(options)
         refinements, coarsenings = refinements + r, coarsenings + c
         if r or c:
+            p_after = momentum(sim, angular=True)
+            assert np.abs(p_after - p_before).max() < 1e-11 * scale, "momentum must survive a switch"
+            worst_kinetic = max(worst_kinetic, abs(sim.kinetic_energy() - k_before) / k_before)
             assert_cut(tree, sim.state.tet_active.to_numpy().astype(bool))
             m = sim.active.vertex_mass.to_numpy()
             used = sim.active.vertex_used.to_numpy().astype(bool)
@@ -220,3 +229,5 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
             assert closed_surface(tree, sim)
         sim.advance(dt)
     assert refinements > 10 and coarsenings > 0, (refinements, coarsenings)
+    print(f"largest kinetic energy change in one switch: {100 * worst_kinetic:.2f} %")
+    assert worst_kinetic < 0.05

@@ -625,24 +625,15 @@ def cantilever(taichi_f64):
     print(f"\ncantilever L/h = 10, delta_beam = {delta_beam * 1e3:.4f} mm; "
           f"delta_FEM / delta_beam per level: {np.array2string(ratios, precision=4)}; "
           f"steps {steps_taken}; {time.perf_counter() - start:.1f} s")
-    h = np.array([BEAM_SIZE[1] / BEAM_CELLS[1] / 2**level for level in range(BEAM_LEVELS)])
-    return SimpleNamespace(ratios=ratios, h=h, steps=steps_taken)
+    return SimpleNamespace(ratios=ratios, steps=steps_taken)
 
 
-# Observed with this set-up: ratios 0.2235, 0.5086, 0.7932 (errors 0.777, 0.491, 0.207),
-# fitted rate 0.95 (pre-asymptotic: locking eases as elements get through the thickness;
-# asymptotically linear tets converge at rate 2 in displacement).
-CANTILEVER_RATE = 0.95
-CANTILEVER_RATE_TOL = 0.15
+# The static values themselves are checked on exactly the same mesh against scikit-fem
+# (tests/test_quadratic.py), which replaced the convergence-rate and finest-level checks
+# whose tolerances were fitted to measured values (0.2235, 0.5086, 0.7932 here: linear tets
+# lock in bending). What stays is a bound that holds for any conforming displacement FEM.
 # Euler-Bernoulli ignores shear: Timoshenko adds (E/G)(h/L)^2/(3 kappa) = 2.6 x 0.01 / 2.5 ~ 1 %.
 SHEAR_CORRECTION = 2 * (1 + BEAM_NU) * (BEAM_SIZE[1] / BEAM_SIZE[0]) ** 2 / (3 * 5 / 6)
-# Finest level (4 x 4 cubes through the section) measured 0.793: linear tets lock in
-# bending (constant strain per element cannot represent the linear bending strain through
-# the thickness, so spurious shear stiffens the beam) and the clamped face also blocks the
-# Poisson contraction there; 25 % bounds that with ~4 % margin and still catches a material
-# error (checked: doubling the isotropic shear modulus in isotropic_stiffness fails it), while
-# any error in E, the load or the lumped masses moves the ratio in proportion.
-FINEST_TOL = 0.25
 
 
 def test_cantilever_is_stiffer_than_beam_theory_and_converges(cantilever):
@@ -652,23 +643,6 @@ def test_cantilever_is_stiffer_than_beam_theory_and_converges(cantilever):
     ratios = cantilever.ratios
     assert np.all(ratios > 0) and np.all(ratios < 1 + SHEAR_CORRECTION), ratios
     assert np.all(np.diff(ratios) > 0), f"deflection ratios per level {ratios} do not improve"
-
-
-def test_cantilever_convergence_rate(cantilever):
-    """The error |1 - delta_FEM / delta_beam| against the element size h fits
-    log err = r log h + c with r = CANTILEVER_RATE +- CANTILEVER_RATE_TOL (measured 0.95;
-    the band allows for the settling tolerance and small changes in the element code)."""
-    errors = np.abs(1.0 - cantilever.ratios)
-    rate = np.polyfit(np.log(cantilever.h), np.log(errors), 1)[0]
-    print(f"\ncantilever errors {np.array2string(errors, precision=4)}, fitted rate {rate:.3f}")
-    assert rate > 0
-    assert abs(rate - CANTILEVER_RATE) < CANTILEVER_RATE_TOL, rate
-
-
-def test_cantilever_finest_level_near_beam_theory(cantilever):
-    """The finest level's tip deflection is within FINEST_TOL = 25 % of q L^4 / (8 E I)
-    (measured 0.793; the shortfall is bending locking of linear tets, see FINEST_TOL)."""
-    assert abs(cantilever.ratios[-1] - 1.0) < FINEST_TOL, cantilever.ratios
 
 
 # ---------------------------------------------------------------------------
