@@ -4,6 +4,7 @@ A file is named by the sha256 of everything the result depends on, and carries
 a sha256 of its own payload: a truncated, corrupt or foreign file is detected
 on load and the caller recomputes; it is never trusted.
 """
+import glob
 import hashlib
 import os
 import tempfile
@@ -11,14 +12,26 @@ import zipfile
 
 import numpy as np
 
-# Bump whenever the procedure or the payload layout changes: old files then miss.
-FORMAT_VERSION = 2
+
+def source_digest(folder=os.path.dirname(os.path.abspath(__file__))):
+    """sha256 hex digest of the Python sources in ``folder``: the code that computes the
+    constants. Any edit to it makes old cache files miss, with no version to bump by hand."""
+    digest = hashlib.sha256()
+    for path in sorted(glob.glob(os.path.join(folder, "*.py"))):
+        digest.update(os.path.basename(path).encode())
+        with open(path, "rb") as handle:
+            digest.update(handle.read())
+    return digest.hexdigest()
+
+
+SOURCE_DIGEST = source_digest()
 
 
 def cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry):
-    """sha256 hex digest of the tree's rest geometry and tets, the fine materials and the parameters."""
+    """sha256 hex digest of the precompute's own code, the tree's rest geometry and tets, the
+    fine materials and the parameters."""
     digest = hashlib.sha256()
-    digest.update(f"precompute format {FORMAT_VERSION}".encode())
+    digest.update(f"precompute code {SOURCE_DIGEST}".encode())
     arrays = (np.asarray(tree.vertex_rest, dtype=np.float64), np.asarray(tree.tet_vertices, dtype=np.int64),
               np.asarray(tree.level_tet_count, dtype=np.int64), np.asarray(fine_C, dtype=np.float64),
               np.asarray(fine_D, dtype=np.float64))
@@ -51,7 +64,6 @@ def save(cache_dir, key, arrays):
     path = cache_path(cache_dir, key)
     payload = dict(arrays)
     payload["cache_key"] = np.frombuffer(key.encode(), dtype=np.uint8)
-    payload["format_version"] = np.array(FORMAT_VERSION)
     payload["checksum"] = _payload_checksum(payload)
     fd, tmp = tempfile.mkstemp(dir=cache_dir, prefix=".precompute_", suffix=".tmp")
     try:
@@ -83,8 +95,7 @@ def load(cache_dir, key, log):
         log(f"precompute: cache file {path} fails its checksum (corrupt); recomputing")
         return None
     stored_key = bytes(arrays.pop("cache_key", np.zeros(0, dtype=np.uint8))).decode(errors="replace")
-    version = arrays.pop("format_version", np.array(-1))
-    if stored_key != key or version.shape != () or int(version) != FORMAT_VERSION:
+    if stored_key != key:   # the key covers the code too (SOURCE_DIGEST)
         log(f"precompute: cache file {path} belongs to other inputs; recomputing")
         return None
     return arrays

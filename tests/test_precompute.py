@@ -448,3 +448,24 @@ def test_curves_and_plot(tmp_path, cube_tree, cube_inputs):
     path = plot_curves(result, 3, str(tmp_path / "fig1.png"))
     with open(path, "rb") as image:
         assert image.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cache_key_covers_the_precompute_code(tmp_path, monkeypatch):
+    """Editing any source of precompute/ changes the digest the cache key starts from, so
+    constants computed by older code are never served (no version to bump by hand)."""
+    import shutil
+
+    from precompute import cache
+    copy = tmp_path / "precompute"
+    shutil.copytree(os.path.dirname(cache.__file__), copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert cache.source_digest(str(copy)) == cache.SOURCE_DIGEST
+    with open(copy / "solve.py", "a") as handle:
+        handle.write("\n# a change in the procedure\n")
+    assert cache.source_digest(str(copy)) != cache.SOURCE_DIGEST
+    from hierarchy.mesh import box_mesh
+    from hierarchy.tree import build_hierarchy
+    tree = build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0)), 2)
+    C = np.zeros((tree.level_tet_count[-1], 6, 6))
+    key = cache.cache_key(tree, C, C, 0.05, 8, True)
+    monkeypatch.setattr(cache, "SOURCE_DIGEST", cache.source_digest(str(copy)))
+    assert cache.cache_key(tree, C, C, 0.05, 8, True) != key
