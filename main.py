@@ -160,7 +160,8 @@ def run_headless(run, scene, args, out_dir):
           f"renderer {viewer.name}, output {out_dir}" + (f" ({os.path.basename(video)})" if video else ""))
 
 
-def run_interactive(run, scene):
+def run_interactive(run, scene, max_frames=None):
+    """The GGUI window until Esc or closing it; with --frames, until that many frames."""
     from sim.output import surface_frame
     from sim.render import run_window
 
@@ -176,7 +177,7 @@ def run_interactive(run, scene):
         def surface_frame(self, color_by):
             return surface_frame(run, color_by)
 
-    run_window(App(), scene.render, scene.simulation.ground_height)
+    run_window(App(), scene.render, scene.simulation.ground_height, max_frames=max_frames)
 
 
 def has_display():
@@ -190,6 +191,7 @@ def main(argv=None):
     from sim.runner import BlowUp
     from sim.scene import SceneError
 
+    headless = True   # until a window opens: what an interrupt reports
     try:
         if args.list:
             list_scenes()
@@ -204,10 +206,11 @@ def main(argv=None):
         if args.plot_precompute is not None:
             return plot_precompute(scene, scene_dir, args.plot_precompute)
         run = Run(scene, scene_dir)
-        if args.headless or not has_display():
+        headless = args.headless or not has_display()
+        if headless:
             run_headless(run, scene, args, args.out or os.path.join("out", scene.name))
         else:
-            run_interactive(run, scene)
+            run_interactive(run, scene, max_frames=args.frames)
         return 0
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -225,7 +228,9 @@ def main(argv=None):
         print(f"error: {message}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("interrupted: frames written so far are complete", file=sys.stderr)
+        # only a headless run writes frames; the window writes none (but its screenshots)
+        written = "frames written so far are complete" if headless else "the window writes no frames"
+        print(f"interrupted: {written}", file=sys.stderr)
         return 130
 
 

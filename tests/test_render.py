@@ -504,3 +504,16 @@ def test_interactive_window_keys(tmp_path):
     screenshot = imread(tmp_path / "screenshot_000.png")
     orange = (screenshot[..., 0].astype(int) - screenshot[..., 2]) > 60
     assert screenshot.shape[:2] == (120, 160) and orange.sum() > 500, "the body is missing from the screenshot"
+
+
+def test_main_window_ends_after_frames(tmp_path):
+    """main.py with a display opens the window; --frames makes it end by itself (scripted use)."""
+    if shutil.which("xvfb-run") is None:
+        if IN_CI:
+            pytest.fail("CI is set but xvfb-run is missing (apt-get install xvfb xauth)")
+        pytest.skip("xvfb-run is not installed")
+    require_vulkan()
+    result = subprocess.run(["xvfb-run", "-a", sys.executable, os.path.join(ROOT, "main.py"), "scenes/cantilever.py",
+                             "--frames", "2", "--element", "linear", "--res", "320x180"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
