@@ -231,3 +231,44 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
     assert refinements > 10 and coarsenings > 0, (refinements, coarsenings)
     print(f"largest kinetic energy change in one switch: {100 * worst_kinetic:.2f} %")
     assert worst_kinetic < 0.05
+
+
+# ------------------------------------------------------------------ stability
+def quadratic_dt(tree, E_):
+    from sim.timestep import stable_dt_per_level
+    C = np.broadcast_to(isotropic_stiffness(E_, NU), (tree.tet_count, 6, 6))
+    return 0.4 * stable_dt_per_level(tree, C, 0.0 * C, np.full(tree.tet_count, RHO))[0][-1]
+
+
+def test_rest_never_switches_and_bending_refines_locally(tree, sim):
+    """At rest from the finest level everything coarsens to level 0 once, then nothing
+    switches (no flicker); a bending shape refines the clamped root and leaves the free end
+    coarse (locality)."""
+    options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.25, recovery_tol=None)
+    dt = quadratic_dt(tree, E)
+    sim.reset(LEVELS - 1)
+    sim.compute_forces()
+    history = []
+    for _ in range(20):
+        history.append(sim.switch_levels(options))
+        sim.advance(dt)
+    assert history[0][1] > 0 and all(h == (0, 0) for h in history[2:]), history[:4]
+    assert sim.stats()["active_per_level"] == [tree.level_tet_count[0], 0, 0]
+    # locality: a clamped beam's bending shape w = d x^2 (3 - x) / 2 with plane sections
+    # (u_x = -(y - y_mid) w'), whose bending strain (1.5 % at the root, against the coarse
+    # range of 1 %) falls linearly to zero at the tip
+    sim.reset(0)
+    X = tree.vertex_rest
+    d = 0.04
+    w, slope = d * X[:, 0] ** 2 * (3.0 - X[:, 0]) / 2.0, d * (6.0 * X[:, 0] - 3.0 * X[:, 0] ** 2) / 2.0
+    bent = X.copy()
+    bent[:, 1] -= w
+    bent[:, 0] += (X[:, 1] - 0.125) * slope
+    for _ in range(3):
+        sim.set_positions(bent)
+        sim.compute_forces()
+        sim.switch_levels(options)
+    active = sim.state.tet_active.to_numpy().astype(bool)
+    centroid_x = tree.vertex_rest[tree.tet_vertices].mean(axis=1)[:, 0]
+    assert tree.tet_level[active & (centroid_x < 0.25)].max() > 0, "the root must refine"
+    assert np.all(tree.tet_level[active & (centroid_x > 0.75)] == 0), "the free end must stay coarse"
