@@ -34,7 +34,7 @@ def parse_args(argv):
     p.add_argument("--renderer", choices=["auto", "ggui", "software", "null"], default="auto")
     p.add_argument("--mode", choices=["adaptive", "uniform"], help="level switching or one uniform level")
     p.add_argument("--element", choices=["linear", "quadratic"], help="element order (default: the scene's)")
-    p.add_argument("--level", type=int, help="the level used in uniform mode (default: finest)")
+    p.add_argument("--level", type=int, help="run uniformly at this level (implies --mode uniform)")
     p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
     p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
@@ -61,7 +61,13 @@ def apply_overrides(scene, args):
         if not isinstance(scene.geometry, MeshFile):
             raise UserError(f"--mesh: scene {scene.name!r} is not built from a mesh file (try scenes/mesh_drop.py)")
         scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, path=os.path.abspath(args.mesh)))
-    changes = {k: v for k, v in dict(mode=args.mode, uniform_level=args.level, start_level=args.start_level,
+    mode = args.mode
+    if args.level is not None:   # the uniform level: it implies uniform mode, and contradicts adaptive
+        if mode == "adaptive":
+            raise UserError("--level: chooses the level of a uniform run; it has no meaning with --mode adaptive "
+                            "(use --start-level or --max-level)")
+        mode = "uniform"
+    changes = {k: v for k, v in dict(mode=mode, uniform_level=args.level, start_level=args.start_level,
                                       max_level=args.max_level, element=args.element).items() if v is not None}
     try:
         levels = dataclasses.replace(levels, **changes)

@@ -228,6 +228,8 @@ class Levels:
                      f"must lie in 0..{self.count - 1} or be None, got {value}")
         _require(lambda: 0 <= self.start_level < self.count, "Levels.start_level",
                  f"must lie in 0..{self.count - 1}, got {self.start_level}")
+        _require(lambda: self.max_level is None or self.start_level <= self.max_level, "Levels.start_level",
+                 f"{self.start_level} is above max_level {self.max_level}: adaptive runs start at or below it")
         _require(lambda: 0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")
         _require(lambda: self.coarsen_tol > 0, "Levels.coarsen_tol", f"must be positive, got {self.coarsen_tol}")
         _require(lambda: 0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")

@@ -190,10 +190,19 @@ MESH_DROP = os.path.join(ROOT, "scenes", "mesh_drop.py")
     ([CANTILEVER, "--res", "wide"], ["--res", "WxH"]),
     ([CANTILEVER, "--mesh", "torus.obj"], ["--mesh", "not built from a mesh file"]),
     ([MESH_DROP, "--mesh", "no_such_mesh.obj"], ["MeshFile.path", "no_such_mesh.obj", "does not exist"]),
-], ids=["no_scene_file", "level_out_of_range", "bad_resolution", "mesh_for_a_box", "mesh_missing"])
+    ([CANTILEVER, "--mode", "adaptive", "--level", "1"], ["--level", "uniform run", "--mode adaptive"]),
+    ([CANTILEVER, "--start-level", "2", "--max-level", "1"], ["Levels.start_level", "above max_level 1"]),
+], ids=["no_scene_file", "level_out_of_range", "bad_resolution", "mesh_for_a_box", "mesh_missing",
+        "level_with_adaptive", "start_above_max"])
 def test_command_line_mistakes(tmp_cwd, capsys, argv, expected):
     status, err = run_main(argv + ["--headless", "--renderer", "null", "--no-video"], capsys)
     assert status == main.EXIT_BAD_INPUT, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     for text in expected:
         assert text in err, f"{text!r} missing from: {err}"
+
+
+def test_level_alone_means_a_uniform_run():
+    """--level without --mode used to be ignored silently (adaptive ran anyway)."""
+    scene = main.apply_overrides(main.load_scene(CANTILEVER), main.parse_args([CANTILEVER, "--level", "1"]))
+    assert scene.levels.mode == "uniform" and scene.levels.uniform_level == 1
