@@ -212,14 +212,14 @@ class ActiveSet:
     def constrained_value(self, i, q: ti.template()):
         """The value of q at a hanging vertex i from its masters: the parent edge's midpoint
         (linear), the coarse element's quadratic trace (quadratic, DESIGN 6.2)."""
-        value = q[i] * 0.0
         if ti.static(self.model.quadratic):
             masters, weights = self.model.vertex_master[i], self.model.vertex_master_weight[i]
+            value = ti.Vector.zero(float, 3)
             for j in ti.static(range(10)):
                 value += weights[j] * q[masters[j]]
+            return value
         else:
-            value = self.parent_edge_midpoint(i, q)
-        return value
+            return self.parent_edge_midpoint(i, q)
 
     @ti.func
     def resolve_hanging(self):

@@ -224,6 +224,9 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
             x = sim.state.x.to_numpy()
             trace = np.einsum("nj,njd->nd", tree.vertex_master_weight[hanging], x[tree.vertex_master[hanging]])
             assert np.abs(trace - x[hanging]).max(initial=0.0) < ROUNDOFF
+            # the kernels' hanging detection agrees with the tree's geometry: only vertices on an
+            # edge or face of their grandparent can hang
+            assert np.all(tree.vertex_can_hang[hanging])
             weighted = tree.vertex_master[hanging][tree.vertex_master_weight[hanging] != 0.0]
             assert np.all(used[weighted] | hanging[weighted]), "a master is not maintained"
             assert closed_surface(tree, sim)

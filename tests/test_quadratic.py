@@ -320,25 +320,39 @@ def manufactured(X, lam, mu):
     return u, b
 
 
+def assembled_operators(tree, C, level=0):
+    """Assembled stiffness over all vertex DOFs (sparse, numpy twin of the kernel, which the
+    tests above tie to it), lumped masses (rho V / 4 per corner, or HRZ) and the level's nodes,
+    for the tree's element order on one uniform level."""
+    import scipy.sparse
+    tets = tree.tet_level == level
+    nodes = (tree.tet_nodes if tree.quadratic else tree.tet_vertices)[tets]
+    Dm_inv, V = tree.tet_Dm_inv[tets], tree.tet_rest_volume[tets]
+    if tree.quadratic:
+        K, fractions = shape.stiffness_matrix(Dm_inv, V, C), shape.HRZ_MASS_FRACTIONS
+    else:
+        B = shape.strain_matrix(shape.barycentric_gradients(Dm_inv))
+        K, fractions = V[:, None, None] * np.swapaxes(B, 1, 2) @ C @ B, np.full(4, 0.25)
+    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
+    size = dofs.shape[1]
+    N = tree.vertex_count
+    A = scipy.sparse.csr_matrix((K.reshape(-1), (np.repeat(dofs, size, axis=1).reshape(-1),
+                                                 np.tile(dofs, (1, size)).reshape(-1))), shape=(3 * N, 3 * N))
+    mass = np.zeros(N)
+    np.add.at(mass, nodes, RHO * V[:, None] * fractions)
+    return A, mass, np.unique(nodes)
+
+
 def static_solve(vertices, tets, order, C, lam, mu):
     """Assemble the project's element stiffness (numpy twin) and a consistent body-force
     load (the 4-point rule on each tet's 8 Bey children), clamp the boundary, solve."""
-    import scipy.sparse
     import scipy.sparse.linalg
 
     from hierarchy.refine import BEY_CHILDREN, TET_EDGES
     tree = build_hierarchy(vertices, tets, 1, quadratic=order == 2)
     nodes = tree.tet_nodes if order == 2 else tree.tet_vertices
-    N, per = tree.vertex_count, nodes.shape[1]
-    Dm_inv, V = tree.tet_Dm_inv, tree.tet_rest_volume
-    if order == 2:
-        K = shape.stiffness_matrix(Dm_inv, V, C)
-    else:
-        B = shape.strain_matrix(shape.barycentric_gradients(Dm_inv))
-        K = V[:, None, None] * np.swapaxes(B, 1, 2) @ C @ B
-    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
-    rows, cols = np.repeat(dofs, dofs.shape[1], axis=1), np.tile(dofs, (1, dofs.shape[1]))
-    A = scipy.sparse.csr_matrix((K.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(3 * N, 3 * N))
+    N, V = tree.vertex_count, tree.tet_rest_volume
+    A, _, _ = assembled_operators(tree, C)
     # child corners in barycentric coordinates of the parent: the parent's corners and edge midpoints
     local = np.vstack([np.eye(4), 0.5 * (np.eye(4)[TET_EDGES[:, 0]] + np.eye(4)[TET_EDGES[:, 1]])])
     load = np.zeros((N, 3))
@@ -376,22 +390,6 @@ def test_displacement_error_converges_at_the_element_order_s_rate(order, cells, 
 
 
 # ------------------------------------------------------------------ anisotropy and bending isotropy
-def twin_operators(tree, C, level=0):
-    """Assembled stiffness (numpy twin of the kernel, which the tests above tie to it) and the
-    HRZ lumped mass vector of one uniform quadratic level, over all vertex DOFs."""
-    import scipy.sparse
-    tets = tree.tet_level == level
-    nodes = tree.tet_nodes[tets]
-    N = tree.vertex_count
-    K = shape.stiffness_matrix(tree.tet_Dm_inv[tets], tree.tet_rest_volume[tets], C)
-    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
-    A = scipy.sparse.csr_matrix((K.reshape(-1), (np.repeat(dofs, 30, axis=1).reshape(-1), np.tile(dofs, (1, 30)).reshape(-1))),
-                                shape=(3 * N, 3 * N))
-    mass = np.zeros(N)
-    np.add.at(mass, nodes, RHO * tree.tet_rest_volume[tets][:, None] * shape.HRZ_MASS_FRACTIONS)
-    return A, mass, np.unique(nodes)
-
-
 def test_rotated_orthotropic_twin_sags_as_scikit_fem_predicts():
     """Paper Fig. 3's pair on one quadratic level: the ratio of the tip sags of the rotated and
     the original fibre directions, from the project's operator and from scikit-fem on the same
@@ -408,7 +406,7 @@ def test_rotated_orthotropic_twin_sags_as_scikit_fem_predicts():
     tip = X[:, 0] >= g.size[0] - 1e-9
     sags = {}
     for name, scene in dict(original=original, rotated=rotated).items():
-        A, mass, nodes = twin_operators(tree, scene.material.C)
+        A, mass, nodes = assembled_operators(tree, scene.material.C)
         load = np.zeros((tree.vertex_count, 3))
         load[:, 1] = -9.81 * mass
         free_nodes = nodes[~fixed[nodes]]
@@ -428,27 +426,13 @@ def test_rotated_orthotropic_twin_sags_as_scikit_fem_predicts():
 def bending_frequencies(tree, C, level):
     """The two lowest angular frequencies of the clamped square-section beam (its y and z bending)."""
     import scipy.linalg
-    A, mass, nodes = twin_operators(tree, C, level) if tree.quadratic else linear_operators(tree, C, level)
+    A, mass, nodes = assembled_operators(tree, C, level)
     free_nodes = nodes[~(tree.vertex_rest[nodes, 0] <= 1e-9)]
     free = (3 * free_nodes[:, None] + np.arange(3)).reshape(-1)
     m = np.repeat(mass[free_nodes], 3)
     K = A[free][:, free].toarray()
     omega2 = scipy.linalg.eigh(K / np.sqrt(m)[:, None] / np.sqrt(m)[None, :], eigvals_only=True, subset_by_index=[0, 1])
     return np.sqrt(omega2)
-
-
-def linear_operators(tree, C, level):
-    import scipy.sparse
-    tets = tree.tet_level == level
-    nodes = tree.tet_vertices[tets]
-    B = shape.strain_matrix(shape.barycentric_gradients(tree.tet_Dm_inv[tets]))
-    K = tree.tet_rest_volume[tets][:, None, None] * np.swapaxes(B, 1, 2) @ C @ B
-    dofs = (3 * nodes[:, :, None] + np.arange(3)).reshape(len(nodes), -1)
-    A = scipy.sparse.csr_matrix((K.reshape(-1), (np.repeat(dofs, 12, axis=1).reshape(-1), np.tile(dofs, (1, 12)).reshape(-1))),
-                                shape=(3 * tree.vertex_count, 3 * tree.vertex_count))
-    mass = np.zeros(tree.vertex_count)
-    np.add.at(mass, nodes, 0.25 * RHO * tree.tet_rest_volume[tets][:, None])
-    return A, mass, np.unique(nodes)
 
 
 def test_square_section_bends_alike_in_both_directions_with_quadratic_tets():

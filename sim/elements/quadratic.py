@@ -36,14 +36,20 @@ class QuadraticTet:
         return l
 
     @ti.func
-    def _shape_gradients(self, t, l):
-        """(10, 3) gradients of N_a at barycentric coordinates l (a 4-vector), 1/m."""
+    def _barycentric_gradients(self, t):
+        """(4, 3) gradients of l_0..l_3 on tet t, 1/m: the rows of Dm^-1, and minus their sum."""
         Dm_inv = self.model.tet_Dm_inv[t]
         g = ti.Matrix.zero(float, 4, 3)
         for c in ti.static(range(3)):
             for r in ti.static(range(3)):
                 g[r + 1, c] = Dm_inv[r, c]
             g[0, c] = -(Dm_inv[0, c] + Dm_inv[1, c] + Dm_inv[2, c])
+        return g
+
+    @ti.func
+    def _shape_gradients(self, g, l):
+        """(10, 3) gradients of N_a at barycentric coordinates l (a 4-vector), from the
+        barycentric gradients g (4, 3), 1/m."""
         G = ti.Matrix.zero(float, 10, 3)
         for i in ti.static(range(4)):
             for c in ti.static(range(3)):
@@ -72,15 +78,17 @@ class QuadraticTet:
         l = ti.Vector.zero(float, 4)
         for i in ti.static(range(4)):
             l[i] = ti.select(i == c, 1.0, 0.0)
-        return strain_voigt(green_strain(self._gather(t, self.state.x) @ self._shape_gradients(t, l)))
+        G = self._shape_gradients(self._barycentric_gradients(t), l)
+        return strain_voigt(green_strain(self._gather(t, self.state.x) @ G))
 
     @ti.func
     def strain(self, t):
         """Mean Green strain (Voigt) of the 4 quadrature points at the current positions."""
         X = self._gather(t, self.state.x)
+        g = self._barycentric_gradients(t)
         mean = ti.Vector.zero(float, 6)
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            mean += QUADRATURE_WEIGHT * strain_voigt(green_strain(X @ self._shape_gradients(t, self._quadrature_point(q))))
+            mean += QUADRATURE_WEIGHT * strain_voigt(green_strain(X @ self._shape_gradients(g, self._quadrature_point(q))))
         return mean
 
     @ti.func
@@ -91,10 +99,11 @@ class QuadraticTet:
         row = model.tet_constants[t]
         C, D, stiffness = model.constants_C[row], model.constants_D[row], model.constants_stiffness[row]
         weight = QUADRATURE_WEIGHT * model.tet_rest_volume[t]
+        g = self._barycentric_gradients(t)
         forces = ti.Matrix.zero(float, 3, 10)
         mean = ti.Vector.zero(float, 6)
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            G = self._shape_gradients(t, self._quadrature_point(q))
+            G = self._shape_gradients(g, self._quadrature_point(q))
             F = X @ G
             e = strain_voigt(green_strain(F))
             self.point_strain[t, q] = e
@@ -110,8 +119,9 @@ class QuadraticTet:
         """StVK strain energy of tet t by the 4-point rule, J."""
         X = self._gather(t, self.state.x)
         C = self.model.constants_C[self.model.tet_constants[t]]
+        g = self._barycentric_gradients(t)
         total = 0.0
         for q in range(4):  # a runtime loop: one copy of the stress code to compile
-            e = strain_voigt(green_strain(X @ self._shape_gradients(t, self._quadrature_point(q))))
+            e = strain_voigt(green_strain(X @ self._shape_gradients(g, self._quadrature_point(q))))
             total += QUADRATURE_WEIGHT * 0.5 * e.dot(C @ e)
         return self.model.tet_rest_volume[t] * total

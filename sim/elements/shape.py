@@ -24,9 +24,7 @@ CORNER_MASS_FRACTION, EDGE_MASS_FRACTION = 1.0 / 36.0, 4.0 / 27.0
 HRZ_MASS_FRACTIONS = np.array([CORNER_MASS_FRACTION] * 4 + [EDGE_MASS_FRACTION] * 6)
 
 
-def shape_values(l):
-    """(..., 10) shape function values at barycentric coordinates l (..., 4)."""
-    return quadratic_shape_values(l)
+shape_values = quadratic_shape_values   # (..., 10) at barycentric coordinates (..., 4); hierarchy needs it too
 
 
 def barycentric_gradients(Dm_inv):
