@@ -210,7 +210,7 @@ def main(argv=None):
         init_taichi(args.arch, args.precision, args.deterministic)
         from sim.runner import Run
         if args.plot_precompute is not None:
-            return plot_precompute(scene, scene_dir, args.plot_precompute)
+            return plot_precompute(scene, scene_dir, args.plot_precompute, args.out or os.path.join("out", scene.name))
         run = Run(scene, scene_dir)
         headless = args.headless or not has_display()
         if headless:
@@ -240,14 +240,14 @@ def main(argv=None):
         return 130
 
 
-def plot_precompute(scene, scene_dir, tet):
+def plot_precompute(scene, scene_dir, tet, out_dir):
     from precompute import plot_curves
     from sim.runner import prepare_body
 
     tree, _, pre = prepare_body(scene, scene_dir)
     if not 0 <= tet < tree.tet_count - tree.level_tet_count[tree.finest_level]:
         raise UserError(f"--plot-precompute: tet {tet} is not a coarse tet (0..{tree.level_tet_start[tree.finest_level] - 1})")
-    path = os.path.join("out", scene.name, f"precompute_tet{tet}.png")
+    path = os.path.join(out_dir, f"precompute_tet{tet}.png")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     plot_curves(pre, tet, path)
     print(f"wrote {path}")

@@ -25,14 +25,6 @@ BEY_CHILDREN = np.array([
 ])
 
 
-def quadratic_shape_values(l):
-    """(..., 10) values of the 10-node tet's shape functions at barycentric coordinates l
-    (..., 4): l_i (2 l_i - 1) at corners, 4 l_i l_j at the midpoint of edge TET_EDGES[k]."""
-    l = np.asarray(l, dtype=np.float64)
-    edges = 4.0 * l[..., TET_EDGES[:, 0]] * l[..., TET_EDGES[:, 1]]
-    return np.concatenate([l * (2.0 * l - 1.0), edges], axis=-1)
-
-
 def unique_edges(tets):
     """Deduplicate the edges of ``tets`` (T, 4).
 

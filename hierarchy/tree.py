@@ -17,7 +17,8 @@ import numpy as np
 
 from hierarchy.mesh import MeshError, orient_positive
 from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count
-from hierarchy.refine import TET_EDGES, quadratic_shape_values, refine_red
+from hierarchy.refine import TET_EDGES, refine_red
+from hierarchy.shape import quadratic_shape_values
 
 # Face i of a tetrahedron is the one opposite its vertex i.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])

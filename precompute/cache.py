@@ -13,11 +13,17 @@ import zipfile
 import numpy as np
 
 
-def source_digest(folder=os.path.dirname(os.path.abspath(__file__))):
-    """sha256 hex digest of the Python sources in ``folder``: the code that computes the
-    constants. Any edit to it makes old cache files miss, with no version to bump by hand."""
+_HERE = os.path.dirname(os.path.abspath(__file__))
+# The element math the sub-problems use lives beside the tree; it is part of the procedure too.
+SHAPE_SOURCE = os.path.join(os.path.dirname(_HERE), "hierarchy", "shape.py")
+
+
+def source_digest(folder=_HERE, extra=(SHAPE_SOURCE,)):
+    """sha256 hex digest of the Python sources in ``folder`` and the files ``extra``: the code
+    that computes the constants. Any edit to it makes old cache files miss, with no version
+    to bump by hand."""
     digest = hashlib.sha256()
-    for path in sorted(glob.glob(os.path.join(folder, "*.py"))):
+    for path in sorted(glob.glob(os.path.join(folder, "*.py"))) + list(extra):
         digest.update(os.path.basename(path).encode())
         with open(path, "rb") as handle:
             digest.update(handle.read())
@@ -28,16 +34,18 @@ SOURCE_DIGEST = source_digest()
 
 
 def cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry):
-    """sha256 hex digest of the precompute's own code, the tree's rest geometry and tets, the
-    fine materials and the parameters."""
+    """sha256 hex digest of the precompute's own code, the tree's rest geometry, tets and
+    element order (its quadratic node lists), the fine materials and the parameters."""
     digest = hashlib.sha256()
     digest.update(f"precompute code {SOURCE_DIGEST}".encode())
     arrays = (np.asarray(tree.vertex_rest, dtype=np.float64), np.asarray(tree.tet_vertices, dtype=np.int64),
               np.asarray(tree.level_tet_count, dtype=np.int64), np.asarray(fine_C, dtype=np.float64),
-              np.asarray(fine_D, dtype=np.float64))
+              np.asarray(fine_D, dtype=np.float64),
+              np.asarray(tree.tet_nodes if tree.quadratic else np.zeros(0), dtype=np.int64))
     for array in arrays:
         _update(digest, np.ascontiguousarray(array))
-    digest.update(repr((float(linear_tol), int(samples), bool(symmetry))).encode())
+    order = "quadratic" if tree.quadratic else "linear"
+    digest.update(repr((float(linear_tol), int(samples), bool(symmetry), order)).encode())
     return digest.hexdigest()
 
 

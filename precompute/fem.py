@@ -1,13 +1,15 @@
-"""St. Venant-Kirchhoff element math over many tetrahedra at once, float64 NumPy.
+"""St. Venant-Kirchhoff element math over many tetrahedra at once, float64 NumPy, for both
+element orders (DESIGN.md 3, 3.1).
 
-Symbols (DESIGN.md 3), per element e:
-  G (E, 4, 3)  gradients of the 4 linear shape functions, so F = sum_a x_a (x) G_a,
-               i.e. F = Ds Dm^-1 (G_1..G_3 are the rows of Dm^-1, G_0 = -their sum);
-  F (E, 3, 3)  deformation gradient;  E = (F^T F - I) / 2 Green strain;
-  Ev (E, 6)    E in Voigt order (xx, yy, zz, yz, xz, xy), engineering shears (2 E_yz ...);
-  Sv (E, 6)    second Piola-Kirchhoff stress S = C : E in Voigt order (true components);
-  P (E, 3, 3)  first Piola-Kirchhoff stress F S;  V (E,) rest volume.
-Energy density psi = Ev . C Ev / 2; its gradient with respect to vertex a is V P G_a.
+Symbols, per element e and quadrature point q (linear tets: n = 4 nodes, Q = 1 point;
+quadratic tets: n = 10, Q = 4, see hierarchy.shape.quadrature):
+  G (E, Q, n, 3)  shape-function gradients at the points, so F_q = sum_a x_a (x) G_qa;
+  w (E, Q)        quadrature weights, m^3 (sum_q w = the rest volume);
+  F (E, Q, 3, 3)  deformation gradient;  E = (F^T F - I) / 2 Green strain;
+  Ev (E, Q, 6)    E in Voigt order (xx, yy, zz, yz, xz, xy), engineering shears (2 E_yz ...);
+  Sv (E, Q, 6)    second Piola-Kirchhoff stress S = C : E in Voigt order (true components);
+  P (E, Q, 3, 3)  first Piola-Kirchhoff stress F S.
+Energy sum_q w_q Ev.C Ev / 2; its gradient with respect to node a is sum_q w_q P_q G_qa.
 """
 import numpy as np
 
@@ -15,70 +17,69 @@ import numpy as np
 from precompute.voigt import VOIGT_PAIRS, tensor_from_voigt, voigt_from_tensor  # noqa: F401
 
 
-def shape_gradients(rest):
-    """G (E, 4, 3) and rest volumes V (E,) of tets with rest corners ``rest`` (E, 4, 3)."""
-    Dm = np.stack([rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0], rest[:, 3] - rest[:, 0]], axis=2)
-    volume = np.linalg.det(Dm) / 6.0
-    if not np.all(volume > 0):
-        raise ValueError(f"precompute: {int(np.sum(~(volume > 0)))} sub-problem tetrahedra are flat or inverted")
-    Dm_inv = np.linalg.inv(Dm)
-    G = np.concatenate([-Dm_inv.sum(axis=1, keepdims=True), Dm_inv], axis=1)
-    return G, volume
-
-
 def deformation_gradient(x, G):
-    """F (E, 3, 3) from deformed corners x (E, 4, 3)."""
-    return np.swapaxes(x, 1, 2) @ G
+    """F (E, Q, 3, 3) from deformed nodes x (E, n, 3)."""
+    return np.swapaxes(x, 1, 2)[:, None] @ G  # matmul: einsum is 10x slower here
 
 
 def determinant(F):
-    """det F (E,) of (E, 3, 3) matrices, written out (much faster than a batched LU for 3x3)."""
-    return (F[:, 0, 0] * (F[:, 1, 1] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 1])
-            - F[:, 0, 1] * (F[:, 1, 0] * F[:, 2, 2] - F[:, 1, 2] * F[:, 2, 0])
-            + F[:, 0, 2] * (F[:, 1, 0] * F[:, 2, 1] - F[:, 1, 1] * F[:, 2, 0]))
+    """det F (...) of (..., 3, 3) matrices, written out (much faster than a batched LU for 3x3)."""
+    return (F[..., 0, 0] * (F[..., 1, 1] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 1])
+            - F[..., 0, 1] * (F[..., 1, 0] * F[..., 2, 2] - F[..., 1, 2] * F[..., 2, 0])
+            + F[..., 0, 2] * (F[..., 1, 0] * F[..., 2, 1] - F[..., 1, 1] * F[..., 2, 0]))
 
 
 def green_strain_voigt(F):
-    """Ev (E, 6): Green strain of F in Voigt order with engineering shears."""
-    E = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(3))
+    """Ev (..., 6): Green strain of F (..., 3, 3) in Voigt order with engineering shears."""
+    E = 0.5 * (np.swapaxes(F, -1, -2) @ F - np.eye(3))
     return voigt_from_tensor(E, engineering=True)
 
 
 def strain_matrix(F, G):
-    """B (E, 6, 12) with dEv = B dx, dx ordered (vertex, component): the linearised Green strain."""
+    """B (..., 6, 3n) with dEv = B dx, dx ordered (node, component): the linearised Green
+    strain at F (..., 3, 3) for shape gradients G (..., n, 3)."""
     J, N = VOIGT_PAIRS[:, 0], VOIGT_PAIRS[:, 1]
-    # B[e, I, b, k] = F[e, k, J[I]] G[e, b, N[I]] (+ the same with J and N swapped for a shear)
-    FJ = np.swapaxes(F[:, :, J], 1, 2)[:, :, None, :]  # (E, 6, 1, 3)
-    GN = np.swapaxes(G[:, :, N], 1, 2)[:, :, :, None]  # (E, 6, 4, 1)
+    # B[I, b, k] = F[k, J[I]] G[b, N[I]] (+ the same with J and N swapped for a shear)
+    FJ = np.swapaxes(F[..., :, J], -1, -2)[..., :, None, :]   # (..., 6, 1, 3)
+    GN = np.swapaxes(G[..., :, N], -1, -2)[..., :, :, None]   # (..., 6, n, 1)
     B = FJ * GN
-    FN = np.swapaxes(F[:, :, N[3:]], 1, 2)[:, :, None, :]
-    GJ = np.swapaxes(G[:, :, J[3:]], 1, 2)[:, :, :, None]
-    B[:, 3:] += FN * GJ  # engineering shear: both (j, n) and (n, j) contribute
-    return B.reshape(len(F), 6, 12)
+    FN = np.swapaxes(F[..., :, N[3:]], -1, -2)[..., :, None, :]
+    GJ = np.swapaxes(G[..., :, J[3:]], -1, -2)[..., :, :, None]
+    B[..., 3:, :, :] += FN * GJ  # engineering shear: both (j, n) and (n, j) contribute
+    return B.reshape(*B.shape[:-2], -1)
 
 
-def element_energy(x, G, volume, C):
-    """Energy (E,), F and Sv for deformed corners x (E, 4, 3); C: (E, 6, 6) Voigt stiffness."""
+def element_energy(x, G, w, C):
+    """Energy (E,), F and Sv (E, Q, 6) for deformed nodes x (E, n, 3); C: (E, 6, 6) Voigt stiffness."""
     F = deformation_gradient(x, G)
     Ev = green_strain_voigt(F)
-    Sv = (C @ Ev[:, :, None])[:, :, 0]
-    return 0.5 * volume * np.einsum("ei,ei->e", Ev, Sv), F, Sv
+    Sv = (C[:, None] @ Ev[..., None])[..., 0]
+    return 0.5 * np.sum(w * np.sum(Ev * Sv, axis=-1), axis=1), F, Sv
 
 
-def element_state(x, G, volume, C):
-    """Energy (E,), gradient (E, 12) ordered (vertex, component), F, P and Sv for corners x (E, 4, 3)."""
-    energy, F, Sv = element_energy(x, G, volume, C)
+def element_state(x, G, w, C):
+    """Energy (E,), gradient (E, 3n) ordered (node, component), F, P and Sv for nodes x (E, n, 3)."""
+    energy, F, Sv = element_energy(x, G, w, C)
     P = F @ tensor_from_voigt(Sv)
-    gradient = volume[:, None, None] * (G @ np.swapaxes(P, 1, 2))  # dW/dx_a = V P G_a
-    return energy, gradient.reshape(len(F), 12), F, P, Sv
+    gradient = _quadrature_product(w[..., None, None] * G, np.swapaxes(P, -1, -2))  # sum_q w_q P_q G_qa
+    return energy, gradient.reshape(len(x), -1), F, P, Sv
 
 
-def element_hessian(F, G, volume, C, Sv):
-    """(E, 12, 12) tangent stiffness V (B^T C B + (G S G^T) (x) I3) of StVK elements."""
-    B = strain_matrix(F, G)
-    hessian = np.swapaxes(B, 1, 2) @ (C @ B)
-    GSG = G @ tensor_from_voigt(Sv) @ np.swapaxes(G, 1, 2)  # (E, 4, 4)
-    view = hessian.reshape(len(G), 4, 3, 4, 3)
+def element_hessian(F, G, w, C, Sv):
+    """(E, 3n, 3n) tangent stiffness sum_q w_q (B^T C B + (G S G^T) (x) I3) of StVK elements."""
+    E, Q, n = G.shape[:3]
+    B = strain_matrix(F, G)                                   # (E, Q, 6, 3n)
+    hessian = _quadrature_product(np.swapaxes(B, -1, -2), w[..., None, None] * (C[:, None] @ B))
+    GS = G @ (w[..., None, None] * tensor_from_voigt(Sv))
+    GSG = _quadrature_product(GS, np.swapaxes(G, -1, -2))  # (E, n, n)
+    view = hessian.reshape(E, n, 3, n, 3)
     for i in range(3):
         view[:, :, i, :, i] += GSG
-    return volume[:, None, None] * hessian
+    return hessian
+
+
+
+def _quadrature_product(A, B):
+    """sum_q A[e, q] @ B[e, q] for A (E, Q, a, k), B (E, Q, k, b): one matmul over (q, k)."""
+    E, Q, a, k = A.shape
+    return np.swapaxes(A, 1, 2).reshape(E, a, Q * k) @ B.reshape(E, Q * k, B.shape[-1])

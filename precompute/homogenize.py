@@ -6,8 +6,13 @@ map, the interior relaxed) gives:
 - C_T: column j = volume-averaged fine stress / (alpha * engineering strain of basis j),
   from a linear solve (paper 4.1; exact in the linear regime); D_T the same with D;
 - the level selection condition (paper 4.1's "linear range"): per Voigt slot k and sign,
-  the Green-strain interval inside which the nonlinear (StVK) homogenized stress stays
-  within ``linear_tol`` of the linear prediction alpha C_T e_k.
+  the Green-strain interval inside which the relaxed fine body responds as the coarse
+  element predicts: its homogenized second Piola-Kirchhoff stress F^-1 <P> stays within
+  ``linear_tol`` of what the coarse StVK element computes at the same deformation,
+  C_T : E(F), F = I + alpha H_k. Like is compared with like: StVK's own geometric
+  nonlinearity is in both, so a homogeneous tet (which its coarse element reproduces
+  exactly) has an unbounded range, and only micro-structural nonlinearity bounds it.
+The sub-problems are made of elements of the tree's order (4-node or 10-node tets).
 Every distinct sub-problem is solved once (see classes.py); the rest are rotated copies.
 """
 import time
@@ -17,11 +22,13 @@ import numpy as np
 
 from precompute import cache, fem
 from precompute.classes import classify_level, material_table
-from precompute.solve import (BASES, BASIS_ENGINEERING, Batch, extract_subproblem, linear_homogenize, relax)
+from precompute.solve import BASES, MIN_DET_F, Batch, extract_subproblem, linear_homogenize, relax
 from precompute.voigt import NotSPDError, check_spd, voigt_rotation
 
 # Sampled |alpha| run geometrically from here to 1: small enough to resolve a range of a
-# few tenths of a percent, which is what a stiff-in-compression StVK body gets at tight tolerances.
+# few tenths of a percent. Samples where the imposed map I + alpha H itself collapses
+# (compression and shear towards alpha = -1, +-1) are not taken: the coarse element
+# collapses there too, so they say nothing about the fine structure.
 ALPHA_MIN = 1e-3
 # A curve is sampled this many points past its first failure (enough for Fig. 1, where the
 # deviation grows clearly), then no further: the range is settled and large strains cost the most.
@@ -37,15 +44,17 @@ class TetCurves:
     """Fig. 1 data of one tet, in its own frame. Axis 0: Voigt slot of the basis
     (xx, yy, zz, yz, xz, xy = paper m 1, 2, 3, 6, 5, 4); axis 1: sign (0: alpha > 0, 1: alpha < 0).
 
-    alpha (6, 2, S) signed; stress (6, 2, S): |volume-averaged P| (Pa, Frobenius; NaN after a
-    collapse or more than CURVE_TAIL samples past the first failure); linear (6, 2, S):
-    |alpha C e_k| (Pa); error (6, 2, S): |P_avg - alpha C e_k| (Pa), the criterion being
-    error <= linear_tol * linear; alpha_lower, alpha_upper (6,): limiting alphas;
-    strain_lower, strain_upper (6,): the admissible Green strain range they give.
+    alpha (6, 2, S) signed; stress (6, 2, S): |S_hom| = |F^-1 <P>|, the homogenized second
+    Piola-Kirchhoff stress (Pa, Frobenius; NaN where not sampled: past a collapse, or more
+    than CURVE_TAIL samples past the first failure); coarse (6, 2, S): |C_T : E(F)|, the
+    coarse element's own stress (Pa); error (6, 2, S): |S_hom - C_T : E(F)| (Pa), the
+    criterion being error <= linear_tol * coarse; alpha_lower, alpha_upper (6,): limiting
+    alphas (+-inf: no sample failed); strain_lower, strain_upper (6,): the admissible Green
+    strain range they give.
     """
     alpha: np.ndarray
     stress: np.ndarray
-    linear: np.ndarray
+    coarse: np.ndarray
     error: np.ndarray
     alpha_lower: np.ndarray
     alpha_upper: np.ndarray
@@ -57,12 +66,12 @@ class TetCurves:
 class CurveSet:
     """Sampled stress-strain curves of every distinct sub-problem (in its representative's frame).
 
-    alpha: (S,) sampled |alpha|; stress, linear, error: (P, 6, 2, S) as in TetCurves;
-    alpha_limit: (P, 6, 2) largest admissible |alpha| per basis and sign.
+    alpha: (S,) sampled |alpha|; stress, coarse, error: (P, 6, 2, S) as in TetCurves;
+    alpha_limit: (P, 6, 2) largest admissible |alpha| per basis and sign (inf: unbounded).
     """
     alpha: np.ndarray
     stress: np.ndarray
-    linear: np.ndarray
+    coarse: np.ndarray
     error: np.ndarray
     alpha_limit: np.ndarray
 
@@ -73,7 +82,8 @@ class PrecomputeResult:
 
     tet_C, tet_D: (T, 6, 6) Voigt stiffness (Pa) and viscosity (Pa s); finest rows are the inputs.
     strain_lower, strain_upper: (T, 6) admissible Green strain per Voigt component (engineering
-        shears), lower <= 0 <= upper; finest rows -inf / +inf (no condition there).
+        shears), lower <= 0 <= upper; -inf / +inf where unbounded, and on the finest rows
+        (no condition there).
     alpha_lower, alpha_upper: (T, 6) the limiting basis amplitudes behind them.
     tet_problem: (T,) distinct sub-problem of each tet, -1 at the finest level;
     tet_rotation: (T, 3, 3) signed permutation R: the tet's sub-problem is R applied to its
@@ -109,10 +119,10 @@ class PrecomputeResult:
         source, flip = basis_map(self.tet_rotation[tet])
         signs = np.where(flip[:, None], [[1, 0]], [[0, 1]])  # sign index in the representative's frame
         stress = self.curves.stress[problem][source[:, None], signs]
-        linear = self.curves.linear[problem][source[:, None], signs]
+        coarse = self.curves.coarse[problem][source[:, None], signs]
         error = self.curves.error[problem][source[:, None], signs]
         alpha = np.array([1.0, -1.0])[None, :, None] * self.curves.alpha[None, None, :]
-        return TetCurves(alpha=np.broadcast_to(alpha, stress.shape).copy(), stress=stress, linear=linear,
+        return TetCurves(alpha=np.broadcast_to(alpha, stress.shape).copy(), stress=stress, coarse=coarse,
                          error=error,
                          alpha_lower=self.alpha_lower[tet], alpha_upper=self.alpha_upper[tet],
                          strain_lower=self.strain_lower[tet], strain_upper=self.strain_upper[tet])
@@ -123,7 +133,7 @@ class PrecomputeResult:
         coarse = int(np.count_nonzero(self.tet_problem >= 0))
         out = {name: getattr(self, name)[:coarse] for name in _PER_TET}
         out.update(problem_tet=self.problem_tet, curve_alpha=self.curves.alpha, curve_stress=self.curves.stress,
-                   curve_linear=self.curves.linear, curve_error=self.curves.error,
+                   curve_coarse=self.curves.coarse, curve_error=self.curves.error,
                    curve_alpha_limit=self.curves.alpha_limit, linear_tol=np.array(self.linear_tol),
                    samples=np.array(self.samples))
         return out
@@ -137,7 +147,7 @@ class PrecomputeResult:
                       alpha_upper=np.full((n, 6), np.inf), tet_problem=np.full(n, -1, dtype=np.int64),
                       tet_rotation=np.broadcast_to(np.eye(3), (n, 3, 3)))
         per_tet = {name: np.concatenate([a[name], finest[name].astype(a[name].dtype)]) for name in _PER_TET}
-        curves = CurveSet(a["curve_alpha"], a["curve_stress"], a["curve_linear"], a["curve_error"],
+        curves = CurveSet(a["curve_alpha"], a["curve_stress"], a["curve_coarse"], a["curve_error"],
                           a["curve_alpha_limit"])
         return cls(**per_tet, problem_tet=a["problem_tet"], curves=curves, linear_tol=float(a["linear_tol"]),
                    samples=int(a["samples"]))
@@ -158,9 +168,20 @@ def basis_map(R):
 
 
 def green_strain_of_basis(slot, alpha):
-    """Voigt component ``slot`` (engineering for shears) of the Green strain of F = I + alpha H_slot."""
+    """Voigt component ``slot`` (engineering for shears) of the Green strain of F = I + alpha H_slot
+    (+-inf for an unbounded alpha)."""
     slot = np.asarray(slot)
-    return np.where(slot < 3, alpha + 0.5 * alpha ** 2, 2.0 * alpha)
+    alpha = np.asarray(alpha, dtype=np.float64)
+    finite = np.where(np.isfinite(alpha), alpha, 0.0)
+    return np.where(np.isfinite(alpha), np.where(slot < 3, finite + 0.5 * finite ** 2, 2.0 * finite), alpha)
+
+
+def describe_range(alpha_limit):
+    """'unbounded', or the narrowest admissible |Green strain| over the slots and signs of
+    (..., 6, 2) limiting |alpha|s (the number to read in a log line)."""
+    slot = np.broadcast_to(np.arange(6)[:, None], alpha_limit.shape)
+    strain = np.abs(green_strain_of_basis(slot, np.asarray(alpha_limit) * np.array([1.0, -1.0])))
+    return "unbounded" if np.all(np.isinf(strain)) else f"within +-{strain.min():.3g} at the narrowest"
 
 
 def _check_inputs(tree, fine_C, fine_D, linear_tol, samples):
@@ -217,7 +238,7 @@ def sample_conditions(problems, stiffness, coarse_C, alphas, linear_tol):
     """Nonlinear stress-strain curves and admissible |alpha| of each sub-problem.
 
     stiffness: (M, 6, 6) fine C per material; coarse_C: (P, 6, 6); alphas: (S,) increasing |alpha|.
-    Returns stress, linear, error (P, 6, 2, S) and alpha_limit (P, 6, 2).
+    Returns stress, coarse, error (P, 6, 2, S) and alpha_limit (P, 6, 2), inf where no sample failed.
     """
     parts = [_sample_batch(problems[s], stiffness, coarse_C[s], alphas, linear_tol) for s in _batches(problems, 12)]
     return tuple(np.concatenate(arrays) for arrays in zip(*parts))
@@ -226,41 +247,44 @@ def sample_conditions(problems, stiffness, coarse_C, alphas, linear_tol):
 def _sample_batch(problems, stiffness, coarse_C, alphas, linear_tol):
     batch = Batch(problems, copies=12)  # case = 12 p + 2 slot + (0: alpha > 0, 1: alpha < 0)
     C = stiffness[batch.material]
-    cases = batch.case_count
+    cases, samples = batch.case_count, len(alphas)
     problem = np.repeat(np.arange(len(problems)), 12)
     slot = np.tile(np.repeat(np.arange(6), 2), len(problems))
     sign = np.tile([1.0, -1.0], 6 * len(problems))
-    # Linear prediction per unit alpha: C e_k with the basis' engineering strain (2 for shears).
-    unit = fem.tensor_from_voigt(coarse_C[problem, :, slot] * BASIS_ENGINEERING[slot][:, None])
-    stress = np.full((cases, len(alphas)), np.nan)
-    error = np.full((cases, len(alphas)), np.nan)
-    linear = np.linalg.norm(unit, axis=(1, 2))[:, None] * alphas[None, :]  # |alpha C e_k|
-    passed = np.zeros((cases, len(alphas)), dtype=bool)
-    broken = np.zeros(cases, dtype=bool)
-    failed_at = np.full(cases, len(alphas))
+    stress, coarse, error = (np.full((cases, samples), np.nan) for _ in range(3))
+    failed = np.zeros((cases, samples), dtype=bool)
+    broken = np.zeros(cases, dtype=bool)        # a fine relaxation collapsed or did not converge
+    beyond = np.zeros(cases, dtype=bool)        # the imposed map itself collapses from here on
+    failed_at = np.full(cases, samples)
     positions, previous = None, None
     for i, magnitude in enumerate(alphas):
-        finished = broken | (i > failed_at + CURVE_TAIL)
+        alpha = sign * magnitude
+        F = np.eye(3) + alpha[:, None, None] * BASES[slot]
+        beyond |= fem.determinant(F) <= MIN_DET_F
+        finished = broken | beyond | (i > failed_at + CURVE_TAIL)
         if finished.all():
             break
-        alpha = sign * magnitude
         guess = None if positions is None else batch.rest + (magnitude / previous) * (positions - batch.rest)
-        relaxed = relax(batch, C, alpha[:, None, None] * BASES[slot], guess, skip=finished)
-        broken |= ~relaxed.converged & ~finished  # a collapsed or failed sample ends that curve
-        finished |= broken
+        relaxed = relax(batch, C, F - np.eye(3), guess, skip=finished)
+        newly_broken = ~relaxed.converged & ~finished
+        broken |= newly_broken
         positions, previous = relaxed.positions, magnitude
-        prediction = alpha[:, None, None] * unit
-        deviation = np.linalg.norm(relaxed.P_avg - prediction, axis=(1, 2))
-        stress[~finished, i] = np.linalg.norm(relaxed.P_avg, axis=(1, 2))[~finished]
-        error[~finished, i] = deviation[~finished]
-        passed[:, i] = ~finished & (deviation <= linear_tol * linear[:, i])
-        failed_at = np.where(~passed[:, i] & (failed_at == len(alphas)), i, failed_at)
-    # The range ends before the first failing sample; never narrower than the smallest sample.
-    failing = ~passed
-    first_fail = np.where(failing.any(axis=1), np.argmax(failing, axis=1), len(alphas))
-    limit = alphas[np.maximum(first_fail - 1, 0)]
+        # Like with like: the fine body's homogenized S against the coarse StVK element's S = C_T : E(F).
+        S_coarse = fem.tensor_from_voigt(np.einsum("cij,cj->ci", coarse_C[problem], fem.green_strain_voigt(F)))
+        S_hom = np.linalg.solve(np.where(beyond[:, None, None], np.eye(3), F), relaxed.P_avg)  # not taken: any F
+        deviation = np.linalg.norm(S_hom - S_coarse, axis=(1, 2))
+        reference = np.linalg.norm(S_coarse, axis=(1, 2))
+        sampled = ~finished & ~newly_broken
+        stress[sampled, i] = np.linalg.norm(S_hom, axis=(1, 2))[sampled]
+        coarse[sampled, i] = reference[sampled]
+        error[sampled, i] = deviation[sampled]
+        failed[:, i] = newly_broken | (sampled & (deviation > linear_tol * reference))
+        failed_at = np.where(failed[:, i] & (failed_at == samples), i, failed_at)
+    # The range ends before the first failing sample (never narrower than the smallest sample);
+    # a curve with no failing sample is unbounded.
+    limit = np.where(failed_at < samples, alphas[np.maximum(failed_at - 1, 0)], np.inf)
     shape = (len(problems), 6, 2)
-    return stress.reshape(*shape, -1), linear.reshape(*shape, -1), error.reshape(*shape, -1), limit.reshape(shape)
+    return stress.reshape(*shape, -1), coarse.reshape(*shape, -1), error.reshape(*shape, -1), limit.reshape(shape)
 
 
 def relax_subproblem(tree, fine_C, tet, displacement_gradient):
@@ -298,7 +322,7 @@ def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry
     alpha_upper = np.full((T, 6), np.inf)
     tet_problem = np.full(T, -1, dtype=np.int64)
     tet_rotation = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
-    problem_tet, stress, linear, error, alpha_limit = [], [], [], [], []
+    problem_tet, stress, coarse_stress, error, alpha_limit = [], [], [], [], []
     alphas = np.geomspace(ALPHA_MIN, 1.0, int(samples))
 
     mat_C, mat_D = materials[:, 0], materials[:, 1]
@@ -311,7 +335,7 @@ def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry
         C_rep = _coarse_matrix(problems, mat_C, None, "C", definite=True)
         D_rep = (_coarse_matrix(problems, mat_D, regulariser, "D", definite=False) if has_D
                  else np.zeros_like(C_rep))
-        st, li, er, lim = sample_conditions(problems, mat_C, C_rep, alphas, linear_tol)
+        st, co, er, lim = sample_conditions(problems, mat_C, C_rep, alphas, linear_tol)
 
         rows = start[level] + np.arange(tree.level_tet_count[level])
         p = classes.tet_class
@@ -331,11 +355,13 @@ def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry
             alpha_lower[rows[same]] = -lim[p[same]][:, source, 1 - plus]
         problem_tet.extend(start[level] + classes.representative)
         stress.append(st)
-        linear.append(li)
+        coarse_stress.append(co)
         error.append(er)
         alpha_limit.append(lim)
+        order = "10-node" if tree.quadratic else "4-node"
         log(f"precompute: level {level}: {len(rows)} tets, {len(problems)} distinct sub-problems of "
-            f"{len(problems[0].tets)} fine tets, {time.perf_counter() - began:.2f} s")
+            f"{len(problems[0].tets)} fine {order} tets, admissible Green strain {describe_range(lim)}, "
+            f"{time.perf_counter() - began:.2f} s")
 
     coarse = tet_problem >= 0
     strain_lower = np.full((T, 6), -np.inf)
@@ -344,7 +370,7 @@ def _compute(tree, fine_C, fine_D, ids, materials, linear_tol, samples, symmetry
     strain_upper[coarse] = green_strain_of_basis(np.arange(6), alpha_upper[coarse])
     empty = np.zeros((0, 6, 2, len(alphas)))
     curves = CurveSet(alpha=alphas, stress=np.concatenate(stress) if stress else empty,
-                      linear=np.concatenate(linear) if linear else empty,
+                      coarse=np.concatenate(coarse_stress) if coarse_stress else empty,
                       error=np.concatenate(error) if error else empty,
                       alpha_limit=np.concatenate(alpha_limit) if alpha_limit else np.zeros((0, 6, 2)))
     return PrecomputeResult(tet_C=tet_C, tet_D=tet_D, strain_lower=strain_lower, strain_upper=strain_upper,
@@ -359,7 +385,7 @@ def precompute_levels(tree, fine_C, fine_D, linear_tol=0.05, samples=24, cache_d
 
     fine_C, fine_D: (T_finest, 6, 6) Voigt stiffness (Pa) and viscosity (Pa s) per finest tet, in the
         finest level's row order; linear_tol: allowed relative deviation of the homogenized stress
-        from the linear prediction; samples: sampled |alpha| per basis and sign (geometric, 1e-3 .. 1);
+        from the coarse element's (see the module doc); samples: sampled |alpha| per basis and sign (geometric, 1e-3 .. 1);
     cache_dir: folder of the disk cache (None: no cache); log: callable taking one line of text;
     symmetry: also merge sub-problems related by the cube group (same results, fewer solves).
     Returns a PrecomputeResult. Raises ValueError on degenerate input.

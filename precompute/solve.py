@@ -1,8 +1,8 @@
 """Batched relaxation of homogenization sub-problems (paper 4.1, DESIGN.md 5).
 
-A sub-problem is the finest-level descendants of one coarse tet T. Every fine
-vertex on T's boundary follows x = (I + alpha H) X; the interior vertices
-relax to static equilibrium. Many sub-problems and many load cases are
+A sub-problem is the finest-level descendants of one coarse tet T, as elements of the
+run's order (4-node or 10-node tets). Every fine node on T's boundary follows
+x = (I + alpha H) X; the interior nodes relax to static equilibrium. Many sub-problems and many load cases are
 stacked into one block-diagonal sparse system, so each Newton iteration is a
 handful of vectorised NumPy passes and one sparse factorisation.
 
@@ -15,20 +15,26 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
+from hierarchy.shape import quadrature
 from hierarchy.tree import barycentric
 from precompute import fem
 
-# A fine vertex lies on T's boundary when one of its barycentric coordinates is below this.
+# A fine node lies on T's boundary when one of its barycentric coordinates is below this.
 BOUNDARY_TOL = 1e-9
-# Below this det F a fine tet counts as collapsed: the sample (and every larger one) is dropped.
+# Below this det F (at any quadrature point) a fine tet counts as collapsed: the sample (and every larger one) is dropped.
 MIN_DET_F = 1e-3
 MAX_NEWTON = 30
 MAX_HALVINGS = 12
-# Newton stops when |interior residual| <= RESIDUAL_TOL * |element forces|: the averaged stress is
-# then good to ~1e-9 relative (measured against 1e-10), far below any linear_tol, for one fewer iteration.
-RESIDUAL_TOL = 1e-8
+# Newton stops when |interior residual| <= RESIDUAL_TOL * |element forces|: the sampled stress
+# deviations are then good to 5e-7 of the stress (measured against 1e-10 on the stiff/soft
+# block), far below any linear_tol, for one or two fewer iterations than 1e-8.
+RESIDUAL_TOL = 1e-6
 # A line-search step is accepted when the energy does not rise by more than this (relative) roundoff.
 ENERGY_SLACK = 1e-12
+# Cases with at most this many interior dofs are solved as a stack of dense blocks (one
+# batched LU, many times faster than a sparse factorisation of the block-diagonal system);
+# larger ones as one sparse system, whose fill stays local.
+DENSE_MAX_DOFS = 400
 # Basis index (Voigt slot) -> engineering strain of the paper's basis tensor: 2 for the shears.
 BASIS_ENGINEERING = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0])
 
@@ -48,8 +54,9 @@ BASES = np.stack([basis_tensor(slot) for slot in range(6)])
 class SubProblem:
     """Finest descendants of one coarse tet, in normalised coordinates.
 
-    rest: (nv, 3) vertex positions; tets: (ne, 4) local vertex indices;
-    material: (ne,) ids into the material table; boundary: (nv,) bool;
+    rest: (nv, 3) node positions; tets: (ne, n) local node indices, n = 4 (linear) or 10
+    (quadratic: corners, then edge midpoints); material: (ne,) ids into the material table;
+    boundary: (nv,) bool;
     scale: the tet's longest edge, metres (lengths were divided by it); tet: its row in the tree.
     """
     rest: np.ndarray
@@ -61,10 +68,12 @@ class SubProblem:
 
 
 def extract_subproblem(tree, tet, material_ids):
-    """The sub-problem of coarse tet ``tet``; material_ids: (T_finest,) per finest tet."""
+    """The sub-problem of coarse tet ``tet``; material_ids: (T_finest,) per finest tet. Its
+    elements have the tree's order: 10-node tets in a quadratic tree, else 4-node ones."""
     finest = tree.finest_level
     a, b = tree.descendants(tet, finest)
-    vertices, local = np.unique(tree.tet_vertices[a:b], return_inverse=True)
+    nodes = tree.tet_nodes if tree.quadratic else tree.tet_vertices
+    vertices, local = np.unique(nodes[a:b], return_inverse=True)
     corners = tree.vertex_rest[tree.tet_vertices[tet]]
     edges = corners[[1, 2, 3, 2, 3, 3]] - corners[[0, 0, 0, 1, 1, 2]]
     scale = float(np.linalg.norm(edges, axis=1).max())
@@ -73,7 +82,7 @@ def extract_subproblem(tree, tet, material_ids):
     if bary.min() < -1e-6:
         raise ValueError(f"precompute: tet {tet}: a finest descendant lies outside it (the tree is not nested)")
     start = tree.level_tet_start[finest]
-    return SubProblem(rest=(points - corners.mean(axis=0)) / scale, tets=local.reshape(-1, 4),
+    return SubProblem(rest=(points - corners.mean(axis=0)) / scale, tets=local.reshape(b - a, -1),
                       material=material_ids[a - start:b - start], boundary=bary.min(axis=1) < BOUNDARY_TOL,
                       scale=scale, tet=int(tet))
 
@@ -105,8 +114,12 @@ class Batch:
         self.boundary = np.concatenate(boundary)
         self.vertex_case = np.concatenate(vertex_case)
         self.elem_case = np.concatenate(elem_case)
-        self.G, self.volume = fem.shape_gradients(self.rest[self.tets])
-        self.case_volume = np.bincount(self.elem_case, self.volume, minlength=self.case_count)
+        self.node_count = self.tets.shape[1]  # per element
+        try:
+            self.G, self.weight = quadrature(self.rest[self.tets[:, :4]], quadratic=self.node_count == 10)
+        except ValueError as error:
+            raise ValueError(f"precompute: sub-problem {error}") from None
+        self.case_volume = np.bincount(self.elem_case, self.weight.sum(axis=1), minlength=self.case_count)
 
         # Interior degrees of freedom, numbered vertex by vertex (so each case's are contiguous).
         interior = ~self.boundary
@@ -115,7 +128,7 @@ class Batch:
         self.dof_vertex = np.repeat(np.flatnonzero(interior), 3)
         self.dof_case = self.vertex_case[self.dof_vertex]
         local_dof = np.where(vertex_dof[self.tets][..., None] >= 0,
-                             3 * vertex_dof[self.tets][..., None] + np.arange(3), -1).reshape(-1, 12)
+                             3 * vertex_dof[self.tets][..., None] + np.arange(3), -1).reshape(len(self.tets), -1)
         # Only elements with an interior vertex enter the matrix.
         self.coupled = np.flatnonzero((local_dof >= 0).any(axis=1))
         local_dof = local_dof[self.coupled]
@@ -132,27 +145,57 @@ class Batch:
         self.csc_indptr = np.concatenate([[0], np.cumsum(np.bincount(keys // max(self.dof_count, 1),
                                                                      minlength=self.dof_count))]).astype(np.int32)
         self.diag_pos = np.searchsorted(keys, np.arange(self.dof_count) * (self.dof_count + 1))
+        # Each case's dofs are contiguous: block c is rows case_dof_start[c] .. + its count.
+        case_dofs = np.bincount(self.dof_case, minlength=self.case_count)
+        self.case_dof_start = np.concatenate([[0], np.cumsum(case_dofs)[:-1]])
+        self.block = int(case_dofs.max(initial=0))
+        self.dense = self.block <= DENSE_MAX_DOFS
+        if self.dense:  # position of each matrix entry in a (cases, block, block) stack
+            case = self.dof_case[keys % max(self.dof_count, 1)]
+            local_row = keys % max(self.dof_count, 1) - self.case_dof_start[case]
+            local_col = keys // max(self.dof_count, 1) - self.case_dof_start[case]
+            self.dense_pos = (case * self.block + local_row) * self.block + local_col
+            self.dof_local = np.arange(self.dof_count) - self.case_dof_start[self.dof_case]
+            padding = np.ones((self.case_count, self.block), dtype=bool)
+            padding[self.dof_case, self.dof_local] = False
+            self.padding = padding
 
-    def matrix(self, element_hessians, identity_dofs=None):
-        """Sparse (dof_count, dof_count) CSC matrix of the coupled elements' (E_c, 12, 12) blocks."""
+    def solve(self, element_hessians, rhs, identity_dofs=None):
+        """Solve K u = rhs (dof_count, k) with K assembled from the coupled elements'
+        (E_c, 3n, 3n) blocks; identity_dofs (dof_count,) bool: rows replaced by the identity
+        (rhs must be 0 there). Raises RuntimeError when K is singular."""
         data = np.bincount(self.hess_dst, element_hessians.reshape(-1)[self.hess_src], minlength=len(self.csc_indices))
         if identity_dofs is not None:
             data[self.diag_pos[identity_dofs]] = 1.0
-        return scipy.sparse.csc_matrix((data, self.csc_indices, self.csc_indptr),
-                                       shape=(self.dof_count, self.dof_count))
+        if not self.dense:
+            K = scipy.sparse.csc_matrix((data, self.csc_indices, self.csc_indptr), shape=(self.dof_count,) * 2)
+            return scipy.sparse.linalg.splu(K).solve(rhs)
+        blocks = np.zeros(self.case_count * self.block ** 2)
+        blocks[self.dense_pos] = data
+        blocks = blocks.reshape(self.case_count, self.block, self.block)
+        blocks[self.padding[:, :, None] & np.eye(self.block, dtype=bool)] = 1.0  # padding rows: identity
+        b = np.zeros((self.case_count, self.block, rhs.shape[1]))
+        b[self.dof_case, self.dof_local] = rhs
+        try:
+            u = np.linalg.solve(blocks, b)
+        except np.linalg.LinAlgError as error:
+            raise RuntimeError(str(error)) from None
+        return u[self.dof_case, self.dof_local]
 
     def gather(self, element_vectors):
-        """Assemble coupled elements' (E_c, 12, ...) vectors onto the interior dofs."""
-        flat = element_vectors.reshape(len(self.coupled) * 12, -1)[self.grad_src]
+        """Assemble coupled elements' (E_c, 3n, ...) vectors onto the interior dofs."""
+        flat = element_vectors.reshape(len(self.coupled) * 3 * self.node_count, -1)[self.grad_src]
         return np.stack([np.bincount(self.grad_dst, flat[:, i], minlength=self.dof_count)
                          for i in range(flat.shape[1])], axis=1)
 
     def case_mean(self, values):
-        """Volume average per case of per-element values (E, ...)."""
-        weighted = (self.volume.reshape(-1, *[1] * (values.ndim - 1)) * values).reshape(len(values), -1)
+        """Volume average per case of values at the quadrature points (E, Q, ...)."""
+        weighted = np.einsum("eq,eq...->e...", self.weight, values)
+        trailing = weighted.shape[1:]
+        weighted = weighted.reshape(len(values), -1)
         sums = np.stack([np.bincount(self.elem_case, weighted[:, i], minlength=self.case_count)
                          for i in range(weighted.shape[1])], axis=1)
-        return (sums / self.case_volume[:, None]).reshape(self.case_count, *values.shape[1:])
+        return (sums / self.case_volume[:, None]).reshape(self.case_count, *trailing)
 
     def case_sum(self, values):
         return np.bincount(self.elem_case, values, minlength=self.case_count)
@@ -163,11 +206,10 @@ class Batch:
 
 
 def _linear_stiffness(batch, C):
-    """(E_c, 12, 12) small-strain stiffness of the coupled elements (StVK Hessian at rest)."""
+    """(E_c, 3n, 3n) small-strain stiffness of the coupled elements (StVK Hessian at rest)."""
     c = batch.coupled
-    identity = np.broadcast_to(np.eye(3), (len(c), 3, 3))
-    B = fem.strain_matrix(identity, batch.G[c])
-    return batch.volume[c, None, None] * (np.swapaxes(B, 1, 2) @ (C[c] @ B))
+    identity = np.broadcast_to(np.eye(3), batch.G[c].shape[:2] + (3, 3))
+    return fem.element_hessian(identity, batch.G[c], batch.weight[c], C[c], np.zeros(identity.shape[:2] + (6,)))
 
 
 def linear_homogenize(problems, stiffness, regulariser=None):
@@ -188,13 +230,13 @@ def linear_homogenize(problems, stiffness, regulariser=None):
     u[~batch.boundary] = 0.0
     if batch.dof_count:
         K = _linear_stiffness(batch, solve_C)
-        u_elem = u[batch.tets[batch.coupled]].reshape(len(batch.coupled), 12, 6)
+        u_elem = u[batch.tets[batch.coupled]].reshape(len(batch.coupled), 3 * batch.node_count, 6)
         residual = batch.gather(np.einsum("eab,ebk->eak", K, u_elem))
-        solution = scipy.sparse.linalg.splu(batch.matrix(K)).solve(-residual)
+        solution = batch.solve(K, -residual)
         u[batch.dof_vertex, np.tile(np.arange(3), batch.dof_count // 3)] = solution
-    grad_u = np.einsum("eaik,eaj->ekij", u[batch.tets], batch.G)  # (E, 6 bases, 3, 3)
-    strain = fem.voigt_from_tensor(0.5 * (grad_u + np.swapaxes(grad_u, 2, 3)), engineering=True)
-    stress = np.einsum("eIJ,ekJ->ekI", C, strain)  # (E, basis, Voigt)
+    grad_u = np.einsum("eaik,eqaj->eqkij", u[batch.tets], batch.G)  # (E, Q, 6 bases, 3, 3)
+    strain = fem.voigt_from_tensor(0.5 * (grad_u + np.swapaxes(grad_u, -1, -2)), engineering=True)
+    stress = np.einsum("eIJ,eqkJ->eqkI", C, strain)  # (E, Q, basis, Voigt)
     mean = batch.case_mean(stress)  # (P, basis, Voigt)
     return np.swapaxes(mean, 1, 2) / BASIS_ENGINEERING  # column = basis
 
@@ -223,13 +265,21 @@ def relax(batch, C, displacement_gradient, guess=None, skip=None):
     done = np.zeros(batch.case_count, dtype=bool)
     dof_component = np.tile(np.arange(3), batch.dof_count // 3)
 
-    def evaluate(positions):
-        energy, gradient, F, P, Sv = fem.element_state(positions[batch.tets], batch.G, batch.volume, C)
-        state = dict(energy=energy, gradient=gradient, F=F, P=P, Sv=Sv)
-        collapsed = np.bincount(batch.elem_case, fem.determinant(F) <= MIN_DET_F, minlength=batch.case_count) > 0
-        return state, batch.case_sum(energy), collapsed
+    def evaluate(positions, cases):
+        """Element rows of the cases in mask ``cases``, their states, and per case the energy and
+        whether a tet collapsed (cases outside the mask: 0 and False)."""
+        rows = np.flatnonzero(cases[batch.elem_case])
+        energy, gradient, F, P, Sv = fem.element_state(positions[batch.tets[rows]], batch.G[rows],
+                                                       batch.weight[rows], C[rows])
+        case = batch.elem_case[rows]
+        collapsed = np.bincount(case, (fem.determinant(F) <= MIN_DET_F).any(axis=1), minlength=batch.case_count) > 0
+        return rows, dict(energy=energy, gradient=gradient, F=F, P=P, Sv=Sv), \
+            np.bincount(case, energy, minlength=batch.case_count), collapsed
 
-    state, energy, collapsed = evaluate(x)
+    rows, values, energy, collapsed = evaluate(x, ~broken)  # skipped cases are never evaluated
+    state = {name: np.zeros((len(batch.tets),) + value.shape[1:]) for name, value in values.items()}
+    for name, value in values.items():
+        state[name][rows] = value
     broken |= collapsed
     for _ in range(MAX_NEWTON):
         if batch.dof_count == 0:
@@ -245,33 +295,31 @@ def relax(batch, C, displacement_gradient, guess=None, skip=None):
             break
         frozen = ~active[batch.dof_case]
         g[frozen] = 0.0
-        hessians = np.zeros((len(c), 12, 12))
+        dofs = 3 * batch.node_count
+        hessians = np.zeros((len(c), dofs, dofs))
         rows = np.flatnonzero(active[batch.elem_case[c]])
         e = c[rows]
-        hessians[rows] = fem.element_hessian(state["F"][e], batch.G[e], batch.volume[e], C[e], state["Sv"][e])
+        hessians[rows] = fem.element_hessian(state["F"][e], batch.G[e], batch.weight[e], C[e], state["Sv"][e])
         try:
-            step = scipy.sparse.linalg.splu(batch.matrix(hessians, identity_dofs=frozen)).solve(-g)
+            step = batch.solve(hessians, -g[:, None], identity_dofs=frozen)[:, 0]
         except RuntimeError:  # singular tangent: the cases that caused it cannot be told apart
             broken |= active
             break
-        # Backtracking per case: halve the step where the energy rises or a tet collapses.
+        # Backtracking per case: halve the step where the energy rises or a tet collapses; only
+        # the cases still pending are evaluated again.
         t = np.ones(batch.case_count)
         pending = active.copy()
         for _ in range(MAX_HALVINGS):
             trial = x.copy()
             trial[batch.dof_vertex, dof_component] += t[batch.dof_case] * step
-            trial_state, trial_energy, trial_collapsed = evaluate(trial)
-            ok = ~trial_collapsed & (trial_energy <= energy + ENERGY_SLACK * np.abs(energy) + 1e-300)
-            accept = pending & ok
-            if np.all(accept | ~pending):  # the other cases did not move: take the whole trial state
-                x, state, energy = trial, trial_state, trial_energy
-            else:
-                x[accept[batch.vertex_case]] = trial[accept[batch.vertex_case]]
-                per_element = accept[batch.elem_case]
-                for name, value in trial_state.items():
-                    state[name][per_element] = value[per_element]
-                energy = np.where(accept, trial_energy, energy)
-            pending &= ~ok
+            rows, trial_state, trial_energy, trial_collapsed = evaluate(trial, pending)
+            accept = pending & ~trial_collapsed & (trial_energy <= energy + ENERGY_SLACK * np.abs(energy) + 1e-300)
+            x[accept[batch.vertex_case]] = trial[accept[batch.vertex_case]]
+            taken = accept[batch.elem_case[rows]]
+            for name, value in trial_state.items():
+                state[name][rows[taken]] = value[taken]
+            energy = np.where(accept, trial_energy, energy)
+            pending &= ~accept
             if not pending.any():
                 break
             t[pending] *= 0.5

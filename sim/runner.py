@@ -47,8 +47,16 @@ class FrameStats:
         return out
 
 
-# In the project folder, whatever the working directory.
-DEFAULT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "precompute")
+# In the project folder, whatever the working directory; CACHE_ENV names another folder (the
+# tests point it at a temporary one, so they never read or write the project's cache).
+PROJECT_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "precompute")
+CACHE_ENV = "ADAPTIVE_FEM_CACHE"
+DEFAULT_CACHE = "default"
+
+
+def default_cache_dir():
+    """The precompute cache folder of runs that name none: $ADAPTIVE_FEM_CACHE, else the project's."""
+    return os.environ.get(CACHE_ENV) or PROJECT_CACHE_DIR
 
 
 # Frames in a row with many inverted tets before the run is declared lost.
@@ -64,14 +72,17 @@ class BlowUp(RuntimeError):
     """The simulation diverged; the message says when, where and what to change."""
 
 
-def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
+def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     """Tree, materials and precomputed coarse constants of a scene (no Taichi needed).
 
+    cache_dir: the precompute cache folder; DEFAULT_CACHE: default_cache_dir(); None: no cache.
     The cheap checks of the scene (fixed set, materials) run before the precompute.
     """
     tree = build_tree(scene, scene_dir)
     materials = body_materials(scene, tree)
     fixed_mask(scene, tree.vertex_rest)
+    if cache_dir == DEFAULT_CACHE:
+        cache_dir = default_cache_dir()
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,
                             samples=scene.levels.precompute_samples, cache_dir=cache_dir, log=log)
     return tree, materials, pre
@@ -80,7 +91,7 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
 class Run:
     """One scene, ready to step. mode and levels come from scene.levels."""
 
-    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE_DIR, log=print):
+    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
         self.scene = scene
         self.log = log
         levels = scene.levels

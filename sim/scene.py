@@ -192,8 +192,11 @@ class Levels:
     uniform_level: level used in uniform mode, None = finest;
     start_level: level active at the start in adaptive mode;
     max_level: finest level adaptive mode may use, None = finest;
-    linear_tol: relative deviation of the homogenized stress from linear that bounds a level's strain range (paper 4.1);
-    coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range;
+    linear_tol: relative deviation of a coarse tet's fine body (its homogenized stress) from what the coarse
+        element computes at the same strain, which bounds the tet's strain range (paper 4.1, DESIGN.md 5): a tet
+        of one material has an unbounded range, so only the recovery indicator refines it;
+    coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range
+        (where the range is unbounded, of recovery_tol times the body's largest strain);
     hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
     recovery_tol: refine where the strain varies across a tet (recovered nodal strains minus its
         own) by more than this fraction of the body's largest strain (DESIGN.md 6.3); None: off;

@@ -6,6 +6,7 @@ from typing import NamedTuple
 import taichi as ti
 
 from sim.active_set import Count
+from sim.model import UNBOUNDED
 from sim.scene import Levels
 
 _DEFAULTS = Levels()   # the one home of the defaults
@@ -254,7 +255,8 @@ class LevelSwitcher:
                          recovery_floor: float):
         """Paper 5: make the parent active when (i) its own strain satisfies its condition
         (within the hysteresis fraction), (ii) all 8 children are active and none refines,
-        (iii) every child's strain agrees with the parent's within coarsen_tol of the range.
+        (iii) every child's strain agrees with the parent's within coarsen_tol of the range
+        (of _agreement_scale where the range is unbounded; quadratic: _children_follow_parent).
         With the recovery indicator on, the parent must also pass it (within the hysteresis
         fraction) at its corners, or it would be refined again at once."""
         for k in range(self.active.counts[Count.ACTIVE]):
@@ -277,14 +279,26 @@ class LevelSwitcher:
                     if ti.static(self.model.quadratic):
                         ok = ok * self._children_follow_parent(p, coarsen_tol, recovery_tol, recovery_floor)
                     else:
+                        # an unbounded range (a tet its coarse element reproduces) says nothing
+                        # about agreement: measure it against the indicator's strain scale then
+                        fallback = self._agreement_scale(recovery_tol, recovery_floor)
                         for j in range(8):
                             d = self.state.tet_strain[c0 + j] - e_parent
                             for c in ti.static(range(6)):
-                                if ti.abs(d[c]) > coarsen_tol * w[c]:
+                                scale = ti.select(w[c] < 0.5 * UNBOUNDED, w[c], fallback)
+                                if ti.abs(d[c]) > coarsen_tol * scale:
                                     ok = 0
                     if ok:
                         self.tet_switch[p] = Switch.COARSEN
                         ti.atomic_add(self.tally[Tally.COARSENED], 1)
+
+    @ti.func
+    def _agreement_scale(self, recovery_tol, recovery_floor):
+        """The strain by which children may disagree with their parent and still coarsen, when
+        no finite admissible range sets it: the recovery tolerance (0.1 when off) times the
+        body's largest strain (at least recovery_floor)."""
+        tol = ti.select(recovery_tol > 0.0, recovery_tol, 0.1)
+        return tol * ti.max(self.strain_scale[None], recovery_floor)
 
     @ti.func
     def _children_follow_parent(self, p, coarsen_tol, recovery_tol, recovery_floor):
@@ -292,8 +306,7 @@ class LevelSwitcher:
         it is allowed when they deviate from the parent's quadratic interpolant by at most
         coarsen_tol x (the recovery tolerance, 0.1 when off) x the body's largest strain
         (at least recovery_floor), as a fraction of the parent's size (DESIGN 3.1)."""
-        tol = ti.select(recovery_tol > 0.0, recovery_tol, 0.1)
-        allowed = coarsen_tol * tol * ti.max(self.strain_scale[None], recovery_floor) * \
+        allowed = coarsen_tol * self._agreement_scale(recovery_tol, recovery_floor) * \
             ti.pow(self.model.tet_rest_volume[p], 1.0 / 3.0)
         ok = 1
         c0 = self.model.tet_first_child[p]

@@ -1,5 +1,27 @@
 import os
+import shutil
 import sys
+import tempfile
+
+import pytest
 
 # Tests import the project's packages from the repository root.
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from sim.runner import CACHE_ENV  # noqa: E402
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_cache_dir():
+    """Every run of the session, main.py in a subprocess included, caches its precomputed
+    constants in one temporary folder: never in the project's .cache, whose entries could be
+    stale or belong to someone's experiments. Shared, so the scene tests still hit it."""
+    folder = tempfile.mkdtemp(prefix="adaptive-fem-test-cache-")
+    previous = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = folder
+    yield folder
+    if previous is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = previous
+    shutil.rmtree(folder, ignore_errors=True)

@@ -1,12 +1,15 @@
 """Runs repeat bitwise: the default cantilever against a recorded reference, and after ``reset``.
 
-The reference (tests/data/cantilever_30_frames.npz) was recorded before the ``sim/``
-restructuring (issue 12), with the linear elements that were then the default, and must
-keep coming out bitwise: a change that alters any result of the linear path shows up here. Bitwise holds for one build on one processor (Taichi compiles with
-fast math for the host's instruction set), so on another processor the run is compared
-with a tolerance instead, and the test says so. Regenerate deliberately, when a change is
-meant to alter results, with ``python tests/test_bitwise.py --record`` and say why in the
-commit.
+The reference (tests/data/cantilever_30_frames.npz) runs the linear elements that were the
+default before issue 13; it was recorded before the ``sim/`` restructuring (issue 12),
+again after the momentum correction of switches (issue 15) and after the like-with-like
+level selection condition (issue 14: the homogeneous cantilever's ranges are unbounded,
+so only the recovery indicator refines it). It must keep coming out bitwise: a change that
+alters any result of the linear path shows up here. Bitwise holds for one build on one
+processor (Taichi compiles with fast math for the host's instruction set), so on another
+processor the run is compared with a tolerance instead, and the test says so. Regenerate
+deliberately, when a change is meant to alter results, with
+``python tests/test_bitwise.py --record`` and say why in the commit.
 """
 import dataclasses
 import hashlib

@@ -35,7 +35,7 @@ def recorded_runs(monkeypatch):
 
 @pytest.mark.parametrize("scene, euler_number", [("cantilever", 2), ("rubber_ball", 2)])
 def test_exported_mesh_loads_back(tmp_path, monkeypatch, capsys, recorded_runs, scene, euler_number):
-    monkeypatch.chdir(ROOT)  # the precompute cache main.py keeps under .cache/
+    monkeypatch.chdir(ROOT)  # as a user runs main.py
     out = tmp_path / scene
     status = main.main([os.path.join(ROOT, "scenes", f"{scene}.py"), "--headless", "--renderer", "null",
                         "--no-video", "--frames", str(FRAMES), "--export-mesh", "--out", str(out)])

@@ -2,10 +2,12 @@
 
 Exact answers used here:
 - a homogeneous body has homogeneous fine fields under the kinematic boundary condition,
-  so every level gives back the fine C and D, and the admissible range follows in closed
-  form from P = F S(E(F)) with F = I + alpha H uniform;
+  for either element order, so every level gives back the fine C and D, and the fine body's
+  homogenized stress is exactly what the coarse StVK element computes: the admissible range
+  is unbounded at every level (the condition compares like with like);
 - with the whole boundary held, an inhomogeneous tet's C is the upper (kinematic) estimate:
   Reuss <= C <= Voigt as quadratic forms, and C grows when stiffer material replaces softer;
+  for a tet cut by a plane interface, C is also at least the exact laminate (Backus) average;
 - the linear homogenization is energy-consistent (Hill-Mandel): 0.5 V e.C.e is the relaxed
   fine energy, up to the StVK nonlinearity, O(|e|) relative.
 """
@@ -17,7 +19,8 @@ import pytest
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from precompute import plot_curves, precompute_levels, relax_subproblem
-from precompute import fem
+from hierarchy.shape import quadrature
+from precompute import cache, fem
 from precompute.solve import BASES
 from precompute.voigt import SPD_TOL, NotSPDError, check_spd
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
@@ -59,10 +62,25 @@ def cube_tree():
 
 
 @pytest.fixture(scope="module")
+def cube_tree_quadratic():
+    """The same cube with 10-node tets: quadratic sub-problems."""
+    return build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0)), levels=3, quadratic=True)
+
+
+KUHN_TET = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def kuhn_tree_quadratic():
+    """A single Kuhn tet, 3 levels of 10-node tets: the level-0 sub-problem has 64 fine tets and
+    35 free nodes (as many as the linear kuhn_tree with one level more)."""
+    return build_hierarchy(KUHN_TET, np.array([[0, 1, 2, 3]]), levels=3, quadratic=True)
+
+
+@pytest.fixture(scope="module")
 def kuhn_tree():
     """A single Kuhn tet, 4 levels: the level-0 sub-problem has 512 fine tets and 35 free vertices."""
-    vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
-    return build_hierarchy(vertices, np.array([[0, 1, 2, 3]]), levels=4)
+    return build_hierarchy(KUHN_TET, np.array([[0, 1, 2, 3]]), levels=4)
 
 
 def inclusion(tree, radius, centre=(0.75, 0.4, 0.2)):
@@ -82,111 +100,163 @@ def two_material(kuhn_tree):
     return results
 
 
-def closed_form_deviation(C, slot, alpha):
-    """(|P - L|, |L|) for the uniform F = I + alpha H_slot: StVK stress vs the linear prediction L."""
-    F = np.eye(3) + alpha * BASES[slot]
-    P = F @ fem.tensor_from_voigt(C @ fem.green_strain_voigt(F[None])[0])
-    engineering = 2.0 if slot >= 3 else 1.0
-    L = fem.tensor_from_voigt(alpha * engineering * C[:, slot])
-    return np.linalg.norm(P - L), np.linalg.norm(L)
-
-
-def closed_form_limit(C, slot, sign, alphas, tol):
-    """Largest sampled |alpha| whose homogeneous StVK stress stays within tol of alpha C e (all below too)."""
-    limit = alphas[0]
-    for a in alphas:
-        error, linear = closed_form_deviation(C, slot, sign * a)
-        if error > tol * linear:
-            break
-        limit = a
-    return limit
-
-
 # ---------------------------------------------------------------- element math
 
-def test_element_gradient_and_hessian_match_finite_differences():
+def element_nodes(corners, quadratic):
+    """(E, n, 3): the corners, plus the straight edge midpoints of 10-node tets."""
+    if not quadratic:
+        return corners
+    from hierarchy.refine import TET_EDGES
+    return np.concatenate([corners, 0.5 * (corners[:, TET_EDGES[:, 0]] + corners[:, TET_EDGES[:, 1]])], axis=1)
+
+
+@pytest.mark.parametrize("quadratic", [False, True], ids=["linear", "quadratic"])
+def test_element_gradient_and_hessian_match_finite_differences(quadratic):
     rng = np.random.default_rng(3)
     unit = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-    rest = unit + 0.1 * rng.normal(size=(2, 4, 3))  # two seeded, well-shaped, positively oriented tets
-    G, V = fem.shape_gradients(rest)
+    corners = unit + 0.1 * rng.normal(size=(2, 4, 3))  # two seeded, well-shaped, positively oriented tets
+    rest = element_nodes(corners, quadratic)
+    G, w = quadrature(corners, quadratic)
     C = np.stack([ORTHO, STIFF])
     x = rest + 0.2 * rng.normal(size=rest.shape)
-    energy, gradient, F, P, Sv = fem.element_state(x, G, V, C)
-    hessian = fem.element_hessian(F, G, V, C, Sv)
+    dofs = x[0].size
+    energy, gradient, F, P, Sv = fem.element_state(x, G, w, C)
+    hessian = fem.element_hessian(F, G, w, C, Sv)
     h = 1e-6
-    for dof in range(12):
-        plus, minus = x.reshape(2, 12).copy(), x.reshape(2, 12).copy()
+    for dof in range(dofs):
+        plus, minus = x.reshape(2, dofs).copy(), x.reshape(2, dofs).copy()
         plus[:, dof] += h
         minus[:, dof] -= h
-        e_plus, g_plus, *_ = fem.element_state(plus.reshape(2, 4, 3), G, V, C)
-        e_minus, g_minus, *_ = fem.element_state(minus.reshape(2, 4, 3), G, V, C)
+        e_plus, g_plus, *_ = fem.element_state(plus.reshape(x.shape), G, w, C)
+        e_minus, g_minus, *_ = fem.element_state(minus.reshape(x.shape), G, w, C)
         np.testing.assert_allclose(gradient[:, dof], (e_plus - e_minus) / (2 * h), rtol=1e-6,
                                    atol=1e-6 * np.abs(gradient).max())
         np.testing.assert_allclose(hessian[:, :, dof], (g_plus - g_minus) / (2 * h), rtol=1e-5,
                                    atol=1e-6 * np.abs(hessian).max())
-    # The force on vertices 1..3 is -V P Dm^-T (DESIGN.md 3).
-    Dm = np.stack([rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0], rest[:, 3] - rest[:, 0]], axis=2)
-    H = -V[:, None, None] * P @ np.swapaxes(np.linalg.inv(Dm), 1, 2)
-    np.testing.assert_allclose(-gradient.reshape(2, 4, 3)[:, 1:], np.swapaxes(H, 1, 2), rtol=1e-12,
-                               atol=1e-12 * np.abs(H).max())
+    # An affine deformation strains a quadratic tet uniformly: the same F at every point.
+    A = np.eye(3) + 0.1 * rng.normal(size=(3, 3))
+    F_affine = fem.deformation_gradient(rest @ A.T, G)
+    np.testing.assert_allclose(F_affine, np.broadcast_to(A, F_affine.shape), atol=1e-12)
+    if not quadratic:  # the force on vertices 1..3 is -V P Dm^-T (DESIGN.md 3)
+        Dm = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 0]],
+                      axis=2)
+        H = -w[:, 0, None, None] * P[:, 0] @ np.swapaxes(np.linalg.inv(Dm), 1, 2)
+        np.testing.assert_allclose(-gradient.reshape(2, 4, 3)[:, 1:], np.swapaxes(H, 1, 2), rtol=1e-12,
+                                   atol=1e-12 * np.abs(H).max())
 
 
 # ---------------------------------------------------------------- homogeneous bodies
 
-@pytest.mark.parametrize("name, C", [("isotropic", isotropic_stiffness(1e6, 0.3)), ("rotated orthotropic", ORTHO)])
-def test_homogeneous_body_gives_back_fine_C_and_D_at_every_level(cube_tree, name, C):
+ORDERS = [pytest.param(False, id="linear"), pytest.param(True, id="quadratic")]
+MATERIALS = [pytest.param(isotropic_stiffness(1e6, 0.3), id="isotropic"), pytest.param(ORTHO, id="rotated orthotropic")]
+
+
+@pytest.fixture(scope="module")
+def cube_trees(cube_tree, cube_tree_quadratic):
+    return {False: cube_tree, True: cube_tree_quadratic}
+
+
+@pytest.mark.parametrize("quadratic", ORDERS)
+@pytest.mark.parametrize("C", MATERIALS)
+def test_homogeneous_body_gives_back_fine_C_and_D_and_an_unbounded_range(cube_trees, quadratic, C):
+    """Like with like: the coarse StVK element reproduces a homogeneous fine body exactly, at
+    any strain, so no level needs refining for the material's sake (DESIGN.md 5)."""
+    tree = cube_trees[quadratic]
     D = 0.01 * C  # stiffness-proportional damping, 10 ms
-    result = precompute_levels(cube_tree, uniform(cube_tree, C), uniform(cube_tree, D), cache_dir=None, log=quiet)
-    coarse = coarse_rows(cube_tree)
+    result = precompute_levels(tree, uniform(tree, C), uniform(tree, D), cache_dir=None, log=quiet)
+    coarse = coarse_rows(tree)
     error_C = np.abs(result.tet_C[coarse] - C).max() / np.abs(C).max()
     error_D = np.abs(result.tet_D[coarse] - D).max() / np.abs(D).max()
-    assert error_C < 1e-6, f"{name}: coarse C off by {error_C:.3g} relative"
-    assert error_D < 1e-6, f"{name}: coarse D off by {error_D:.3g} relative"
-    fine = slice(int(cube_tree.level_tet_start[-1]), None)
-    assert np.array_equal(result.tet_C[fine], uniform(cube_tree, C))
-    assert np.all(np.isneginf(result.strain_lower[fine])) and np.all(np.isposinf(result.strain_upper[fine]))
-    assert np.all(result.strain_lower[coarse] < 0) and np.all(result.strain_upper[coarse] > 0)
+    assert error_C < 1e-6, f"coarse C off by {error_C:.3g} relative"
+    assert error_D < 1e-6, f"coarse D off by {error_D:.3g} relative"
+    fine = slice(int(tree.level_tet_start[-1]), None)
+    assert np.array_equal(result.tet_C[fine], uniform(tree, C))
+    assert np.all(np.isneginf(result.strain_lower)) and np.all(np.isposinf(result.strain_upper)), \
+        "a homogeneous tet got a bounded range at some level"
+    # Every sample that was taken agrees to round-off, all the way to |alpha| = 1 where the
+    # imposed map does not collapse (stretch), and the curves cover both levels.
+    for tet in (0, 5, 6, 47):
+        curves = result.curve_for(tet)
+        sampled = ~np.isnan(curves.error)
+        assert sampled[:3, 0].all(), "stretch samples missing"
+        assert np.all(curves.error[sampled] <= 1e-8 * curves.coarse[sampled])
 
 
-@pytest.mark.parametrize("C", [isotropic_stiffness(1e6, 0.3), ORTHO], ids=["isotropic", "rotated orthotropic"])
-def test_homogeneous_range_matches_the_closed_form(cube_tree, C):
-    """The relaxed body stays affine, so the range is that of one uniformly strained StVK point.
-
-    The anisotropic case matters: only there is P = F S unsymmetric under a shear basis."""
-    tol = 0.05
-    result = precompute_levels(cube_tree, uniform(cube_tree, C), np.zeros((finest_count(cube_tree), 6, 6)),
-                               linear_tol=tol, cache_dir=None, log=quiet)
-    alphas = result.curves.alpha
-    for tet in (0, 5, 6, 47):  # both coarse levels, several orientations
-        for slot in range(6):
-            upper = closed_form_limit(C, slot, +1, alphas, tol)
-            lower = closed_form_limit(C, slot, -1, alphas, tol)
-            assert result.alpha_upper[tet, slot] == pytest.approx(upper, rel=1e-12)
-            assert result.alpha_lower[tet, slot] == pytest.approx(-lower, rel=1e-12)
-            # Green-strain terms: E_xx = a + a^2 / 2 for a normal basis, gamma = 2 a for a shear basis.
-            expected = (upper + 0.5 * upper ** 2, -lower + 0.5 * lower ** 2) if slot < 3 else (2 * upper, -2 * lower)
-            assert result.strain_upper[tet, slot] == pytest.approx(expected[0], rel=1e-12)
-            assert result.strain_lower[tet, slot] == pytest.approx(expected[1], rel=1e-12)
-            # The sampled deviations themselves (the full, unsymmetric P enters the criterion).
-            curves = result.curve_for(tet)
-            for side in (0, 1):
-                sampled = ~np.isnan(curves.error[slot, side])
-                assert sampled.sum() >= 10
-                expected_error = [closed_form_deviation(C, slot, a)[0] for a in curves.alpha[slot, side, sampled]]
-                np.testing.assert_allclose(curves.error[slot, side, sampled], expected_error, rtol=1e-6)
-    # A homogeneous body is linear only for a few percent of strain at 5 %.
-    assert np.all((0.005 < result.strain_upper[0]) & (result.strain_upper[0] < 0.1))
+@pytest.fixture(scope="module")
+def laminates(kuhn_tree, kuhn_tree_quadratic):
+    """A Kuhn tet cut by the plane y = 1/2 (a union of fine faces at every level): stiff below,
+    soft above, half the volume each; per order: (tree, fine_C, stiff mask, result)."""
+    out = {}
+    for quadratic, tree in ((False, kuhn_tree), (True, kuhn_tree_quadratic)):
+        centroids = tree.vertex_rest[tree.level_tets(tree.finest_level)].mean(axis=1)
+        stiff = centroids[:, 1] < 0.5
+        fine_C = np.where(stiff[:, None, None], STIFF, SOFT)
+        out[quadratic] = (tree, fine_C, stiff, precompute_levels(tree, fine_C, np.zeros_like(fine_C), cache_dir=None,
+                                                                 log=quiet))
+    return out
 
 
-def test_admissible_range_shrinks_with_the_tolerance(cube_tree):
-    fine_C = uniform(cube_tree, ORTHO)
-    fine_D = np.zeros_like(fine_C)
-    loose = precompute_levels(cube_tree, fine_C, fine_D, linear_tol=0.05, cache_dir=None, log=quiet)
-    tight = precompute_levels(cube_tree, fine_C, fine_D, linear_tol=0.01, cache_dir=None, log=quiet)
-    coarse = coarse_rows(cube_tree)
-    assert np.all(tight.strain_upper[coarse] < loose.strain_upper[coarse])
-    assert np.all(tight.strain_lower[coarse] > loose.strain_lower[coarse])
-    assert np.all(tight.strain_lower[coarse] < 0) and np.all(tight.strain_upper[coarse] > 0)
+def backus_average(layers, fractions, normal=1):
+    """The exact effective stiffness of a laminate with layer normal along axis ``normal``:
+    the strains in the plane and the tractions on it are uniform (Backus 1962)."""
+    n = {0: [0, 4, 5], 1: [1, 3, 5], 2: [2, 3, 4]}[normal]   # Voigt slots carrying the traction
+    t = [k for k in range(6) if k not in n]
+    inv_nn = [np.linalg.inv(C[np.ix_(n, n)]) for C in layers]
+    C_nn = np.linalg.inv(sum(f * i for f, i in zip(fractions, inv_nn)))
+    A = sum(f * i @ C[np.ix_(n, t)] for f, i, C in zip(fractions, inv_nn, layers))
+    C_tt = sum(f * (C[np.ix_(t, t)] - C[np.ix_(t, n)] @ i @ C[np.ix_(n, t)])
+               for f, i, C in zip(fractions, inv_nn, layers)) + A.T @ C_nn @ A
+    out = np.zeros((6, 6))
+    out[np.ix_(n, n)], out[np.ix_(n, t)], out[np.ix_(t, n)], out[np.ix_(t, t)] = C_nn, C_nn @ A, (C_nn @ A).T, C_tt
+    return out
+
+
+def relative_eigenvalues(A, B):
+    """Eigenvalues of B^-1/2 A B^-1/2: A against B as quadratic forms (all >= 1: A stiffer)."""
+    w, U = np.linalg.eigh(B)
+    root = U @ np.diag(w ** -0.5) @ U.T
+    return np.linalg.eigvalsh(root @ A @ root)
+
+
+@pytest.mark.parametrize("quadratic", ORDERS)
+def test_laminate_lies_between_its_bounds_and_above_the_exact_laminate(laminates, quadratic):
+    tree, fine_C, stiff, result = laminates[quadratic]
+    volumes = tree.tet_rest_volume[int(tree.level_tet_start[-1]):]
+    f = volumes[stiff].sum() / volumes.sum()
+    assert f == pytest.approx(0.5)
+    voigt = f * STIFF + (1 - f) * SOFT
+    reuss = np.linalg.inv(f * np.linalg.inv(STIFF) + (1 - f) * np.linalg.inv(SOFT))
+    backus = backus_average([STIFF, SOFT], [f, 1 - f])
+    C = result.tet_C[0]
+    scale = np.linalg.eigvalsh(C).max()
+    assert np.linalg.eigvalsh(C - reuss).min() > 0.01 * scale, "not stiffer than Reuss"
+    assert np.linalg.eigvalsh(voigt - C).min() >= -1e-10 * scale, "stiffer than Voigt"
+    # The kinematic condition on the whole boundary is an upper estimate: at least the exact
+    # laminate, equal to it for the three in-plane strains (uniform in both layers), and about
+    # 2-3x stiffer for those that cross the interface (the layers cannot slide freely).
+    ratio = relative_eigenvalues(C, backus)
+    assert ratio.min() >= 1 - 1e-9, ratio
+    np.testing.assert_allclose(ratio[:3], 1.0, atol=1e-9)
+    assert 1.5 < ratio[3] and ratio[-1] < 4.0, ratio
+
+
+def test_inhomogeneous_ranges_are_finite_and_shrink_with_the_tolerance(kuhn_tree, kuhn_tree_quadratic):
+    """Only micro-structure bounds a range: the laminate's coarse tet gets finite ranges for
+    the strains that cross its interface, and a tighter tolerance never widens one."""
+    for tree in (kuhn_tree, kuhn_tree_quadratic):
+        centroids = tree.vertex_rest[tree.level_tets(tree.finest_level)].mean(axis=1)
+        fine_C = np.where((centroids[:, 1] < 0.5)[:, None, None], STIFF, SOFT)
+        ranges = []
+        for tol in (0.1, 0.05, 0.02):
+            result = precompute_levels(tree, fine_C, np.zeros_like(fine_C), linear_tol=tol, cache_dir=None,
+                                       log=quiet, samples=16)
+            ranges.append((result.strain_lower[0], result.strain_upper[0]))
+        (lo_a, up_a), (lo_b, up_b), (lo_c, up_c) = ranges
+        assert np.isfinite(up_c).sum() + np.isfinite(lo_c).sum() >= 4, ranges[-1]
+        assert np.all(up_b <= up_a) and np.all(up_c <= up_b), "an upper limit widened as the tolerance shrank"
+        assert np.all(lo_b >= lo_a) and np.all(lo_c >= lo_b), "a lower limit widened as the tolerance shrank"
+        assert np.any(up_c < up_a) or np.any(lo_c > lo_a), "the tolerance changed no range"
+        assert np.all(lo_c < 0) and np.all(up_c > 0)
 
 
 def test_shear_columns_follow_the_engineering_convention(cube_tree):
@@ -360,6 +430,43 @@ def test_cache_misses_when_one_material_changes(tmp_path, cube_tree, cube_inputs
     assert differs == ancestors | {finest_row}
 
 
+KEY_CHANGES = {
+    "fine C": lambda tree, C, D: dict(fine_C=C * 1.001),
+    "fine D": lambda tree, C, D: dict(fine_D=D * 1.001),
+    "linear_tol": lambda tree, C, D: dict(linear_tol=0.051),
+    "samples": lambda tree, C, D: dict(samples=23),
+    "symmetry": lambda tree, C, D: dict(symmetry=False),
+    "geometry": lambda tree, C, D: dict(tree=build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.001)), levels=3)),
+    "element order": lambda tree, C, D: dict(tree=build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0)), levels=3,
+                                                                  quadratic=True)),
+}
+
+
+@pytest.mark.parametrize("change", list(KEY_CHANGES))
+def test_a_change_to_each_key_input_recomputes(tmp_path, cube_tree, cube_inputs, change):
+    """The cache key covers the fine C and D, linear_tol, the samples, the symmetry merging,
+    the geometry and the element order (and the code, see the last test): a change to any
+    one recomputes, the same inputs hit."""
+    base = dict(tree=cube_tree, fine_C=cube_inputs[0], fine_D=cube_inputs[1], linear_tol=0.05, samples=24,
+                symmetry=True)
+    first = precompute_levels(**base, cache_dir=str(tmp_path), log=quiet)
+    same = precompute_levels(**base, cache_dir=str(tmp_path), log=quiet)
+    changed = dict(base, **KEY_CHANGES[change](cube_tree, *cube_inputs))
+    other = precompute_levels(**changed, cache_dir=str(tmp_path), log=quiet)
+    assert not first.cache_hit and same.cache_hit
+    assert not other.cache_hit, f"a change of {change} was served from the cache"
+    assert len([f for f in os.listdir(tmp_path) if f.endswith(".npz")]) == 2
+
+
+def test_the_tests_never_use_the_project_cache():
+    """conftest.py points every run of the session (and main.py's subprocesses) at a temporary
+    folder, so stale constants in the project's .cache can never be served to a test."""
+    from sim.runner import PROJECT_CACHE_DIR, default_cache_dir
+    folder = default_cache_dir()
+    assert os.path.abspath(folder) != os.path.abspath(PROJECT_CACHE_DIR)
+    assert not os.path.abspath(folder).startswith(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
 def cache_file(tmp_path):
     (name,) = [f for f in os.listdir(tmp_path) if f.endswith(".npz")]
     return os.path.join(tmp_path, name)
@@ -441,8 +548,9 @@ def test_curves_and_plot(tmp_path, cube_tree, cube_inputs):
     curves = result.curve_for(3)
     assert curves.stress.shape == (6, 2, 12)
     assert np.all(curves.alpha[:, 0] > 0) and np.all(curves.alpha[:, 1] < 0)
-    # At the smallest sample the homogenized stress is the linear prediction.
-    np.testing.assert_allclose(curves.stress[:, :, 0], curves.linear[:, :, 0], rtol=2e-3)
+    # A homogeneous body: the homogenized stress is the coarse element's at every sample taken.
+    sampled = ~np.isnan(curves.stress)
+    np.testing.assert_allclose(curves.stress[sampled], curves.coarse[sampled], rtol=1e-9)
     with pytest.raises(ValueError, match="finest"):
         result.curve_for(int(cube_tree.level_tet_start[-1]))
     path = plot_curves(result, 3, str(tmp_path / "fig1.png"))
@@ -451,19 +559,22 @@ def test_curves_and_plot(tmp_path, cube_tree, cube_inputs):
 
 
 def test_cache_key_covers_the_precompute_code(tmp_path, monkeypatch):
-    """Editing any source of precompute/ changes the digest the cache key starts from, so
+    """Editing any source of precompute/ (or hierarchy/shape.py) changes the digest the cache key starts from, so
     constants computed by older code are never served (no version to bump by hand)."""
     import shutil
 
-    from precompute import cache
     copy = tmp_path / "precompute"
     shutil.copytree(os.path.dirname(cache.__file__), copy, ignore=shutil.ignore_patterns("__pycache__"))
     assert cache.source_digest(str(copy)) == cache.SOURCE_DIGEST
     with open(copy / "solve.py", "a") as handle:
         handle.write("\n# a change in the procedure\n")
     assert cache.source_digest(str(copy)) != cache.SOURCE_DIGEST
-    from hierarchy.mesh import box_mesh
-    from hierarchy.tree import build_hierarchy
+    # The element math of the sub-problems (hierarchy/shape.py) is part of the procedure too.
+    shape = tmp_path / "shape.py"
+    shutil.copy(cache.SHAPE_SOURCE, shape)
+    with open(shape, "a") as handle:
+        handle.write("\n# another quadrature rule\n")
+    assert cache.source_digest(extra=(str(shape),)) != cache.SOURCE_DIGEST
     tree = build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0)), 2)
     C = np.zeros((tree.level_tet_count[-1], 6, 6))
     key = cache.cache_key(tree, C, C, 0.05, 8, True)

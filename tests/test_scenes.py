@@ -8,7 +8,8 @@ scene without one still gets the check for its kind (free fall for a free body, 
 along gravity for a held one), so adding a file to scenes/ is enough to have it tested.
 
 Runs are short (a few frames, see SMOKE; about a minute for all six scenes on two cores) and
-use the scenes' own levels, so the precomputed constants are the ones main.py caches.
+use the scenes' own levels, so the precomputed constants are the ones main.py computes (cached
+in the session's temporary folder, see conftest.py, never in the project's .cache).
 """
 import dataclasses
 import os
@@ -23,7 +24,6 @@ from sim.runner import Run
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE_FILES = scene_files()
-CACHE_DIR = os.path.join(ROOT, ".cache", "precompute")
 
 # frames: enough for the scene's physical check; levels: Levels fields replaced to keep it short.
 SMOKE = {
@@ -40,6 +40,10 @@ DEFAULT_SMOKE = dict(frames=3)
 # by rounding (hanging midpoints are recomputed as (a + b) / 2 in f32; ulp at 1 m is 1.2e-7 m).
 FIXED_TOL = 1e-6       # m
 GROUND_TOL = 1e-6      # m; the integrator clamps simulated vertices to the ground exactly
+# A hanging node is no contact degree of freedom but a point of a coarser element's face (its
+# quadratic trace): where that face touches the ground it may bow through it between its nodes.
+# Measured: 0.12 mm on the rubber ball's impact, with level-0 edges of about 0.1 m.
+HANGING_GROUND_TOL = 0.01   # of the mean level-0 edge length
 
 
 def scene_name(path):
@@ -94,7 +98,7 @@ def simulate(path):
         scene, simulation=dataclasses.replace(scene.simulation, frames=options["frames"]),
         levels=dataclasses.replace(scene.levels, **options.get("levels", {})))
     start = time.perf_counter()
-    run = Run(scene, os.path.dirname(path), cache_dir=CACHE_DIR, log=lambda *args: None)
+    run = Run(scene, os.path.dirname(path), log=lambda *args: None)  # the session's temporary cache
     setup = time.perf_counter() - start
     rest = snapshot(run, 0.0)
     frames = []
@@ -138,6 +142,11 @@ def det_F(tree, x, active):
     return edge_det(x[tets]) / edge_det(tree.vertex_rest[tets])
 
 
+def level0_edge_length(tree):
+    corners = tree.vertex_rest[tree.level_tets(0)]
+    return float(np.linalg.norm(corners[:, [1, 2, 3, 2, 3, 3]] - corners[:, [0, 0, 0, 1, 1, 2]], axis=2).mean())
+
+
 @pytest.mark.parametrize("path", SCENE_FILES, ids=scene_name)
 def test_scene_stays_healthy(trajectories, path):
     t = trajectories(scene_name(path))
@@ -156,8 +165,13 @@ def test_scene_stays_healthy(trajectories, path):
             assert moved <= FIXED_TOL, f"frame {k}: a fixed vertex moved by {moved:.3g} m"
         ground = t.scene.simulation.ground_height
         if ground is not None:
-            lowest = frame.x[frame.needed, 1].min()
+            lowest = frame.x[frame.dof, 1].min()
             assert lowest >= ground - GROUND_TOL, f"frame {k}: a vertex sank to y = {lowest:.4g} m below the ground"
+            hanging = frame.needed & ~frame.dof
+            if hanging.any():
+                sag = HANGING_GROUND_TOL * level0_edge_length(tree)
+                lowest = frame.x[hanging, 1].min()
+                assert lowest >= ground - sag, f"frame {k}: a hanging node sank to y = {lowest:.4g} m below the ground"
 
 
 # ------------------------------------------------------------------ physical checks

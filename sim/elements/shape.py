@@ -1,46 +1,22 @@
-"""The quadratic (10-node) tetrahedron in numpy: shape functions, the 4-point rule, the
-element stiffness and HRZ masses (DESIGN.md 3.1). The set-up (stable time step, embedded
-surfaces) uses it, the tests check the Taichi kernels against it; the kernels in
-sim.elements.quadratic mirror it.
-
-Nodes: corners 0..3, then the midpoints of edges 01, 02, 03, 12, 13, 23 (Bey's order).
-l: barycentric coordinates (..., 4); grad l_1..3 are the rows of Dm^-1, grad l_0 minus
-their sum. N_i = l_i (2 l_i - 1) at corners, N_ij = 4 l_i l_j at edge nodes.
+"""The quadratic (10-node) tetrahedron in numpy: the element stiffness and HRZ masses, over
+the shape functions and 4-point rule of hierarchy.shape (DESIGN.md 3.1). The set-up
+(stable time step, embedded surfaces) uses it, the tests check the Taichi kernels against
+it; the kernels in sim.elements.quadratic mirror it.
 """
 import numpy as np
 
-from hierarchy.refine import TET_EDGES, quadratic_shape_values
+from hierarchy.shape import (QUADRATIC_NODE_COUNT, QUADRATURE_A, QUADRATURE_B, QUADRATURE_BARY,  # noqa: F401
+                             QUADRATURE_WEIGHT, barycentric_gradients, quadratic_shape_gradients,
+                             quadratic_shape_values)
 
-NODE_COUNT = 10
-# The 4-point rule, exact for quadratics (so for the linear-elastic stiffness of a P2 tet):
-# point q sits at barycentric A on corner q and B on the other three; weight V / 4 each.
-QUADRATURE_A = (5.0 + 3.0 * 5.0 ** 0.5) / 20.0    # Python floats: the kernels use them as constants
-QUADRATURE_B = (5.0 - 5.0 ** 0.5) / 20.0
-QUADRATURE_BARY = np.full((4, 4), QUADRATURE_B) + np.eye(4) * (QUADRATURE_A - QUADRATURE_B)
-QUADRATURE_WEIGHT = 0.25
+NODE_COUNT = QUADRATIC_NODE_COUNT
 # HRZ lumping: the consistent mass diagonal (rho V / 70 corners, 8 rho V / 105 edges) scaled
 # to the element mass. Row sums would give negative corner masses.
 CORNER_MASS_FRACTION, EDGE_MASS_FRACTION = 1.0 / 36.0, 4.0 / 27.0
 HRZ_MASS_FRACTIONS = np.array([CORNER_MASS_FRACTION] * 4 + [EDGE_MASS_FRACTION] * 6)
 
-
-shape_values = quadratic_shape_values   # (..., 10) at barycentric coordinates (..., 4); hierarchy needs it too
-
-
-def barycentric_gradients(Dm_inv):
-    """(..., 4, 3) gradients of l_0..l_3, 1/m, from Dm^-1 (..., 3, 3)."""
-    Dm_inv = np.asarray(Dm_inv, dtype=np.float64)
-    return np.concatenate([-Dm_inv.sum(axis=-2, keepdims=True), Dm_inv], axis=-2)
-
-
-def shape_gradients(Dm_inv, l):
-    """(..., 10, 3) gradients of the shape functions at barycentric l (4,), 1/m."""
-    g = barycentric_gradients(Dm_inv)
-    l = np.asarray(l, dtype=np.float64)
-    corners = (4.0 * l - 1.0)[:, None] * g
-    i, j = TET_EDGES[:, 0], TET_EDGES[:, 1]
-    edges = 4.0 * (l[i][:, None] * g[..., j, :] + l[j][:, None] * g[..., i, :])
-    return np.concatenate([corners, edges], axis=-2)
+shape_values = quadratic_shape_values        # (..., 10) at barycentric coordinates (..., 4)
+shape_gradients = quadratic_shape_gradients  # (..., 10, 3) from Dm^-1 and barycentric l (4,)
 
 
 def strain_matrix(G):
