@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 
-.PHONY: demo test bench info clean
+.PHONY: demo test bench bench-adaptive info clean
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run.py
+
+bench-adaptive: $(STAMP)
+	$(PY) bench/adaptive.py
 
 info: $(STAMP)
 	$(PY) main.py scenes/cantilever.py --info

@@ -42,21 +42,24 @@ QUICK = dict(name="quick", static_levels=dict(linear=3, quadratic=3), timed_leve
 log = bench.log
 
 
-def scene_for(order, level, count):
-    """The stiff cantilever (E of SETTINGS['small']) in uniform mode at ``level`` of ``count`` levels."""
+def scene_for(order, level, count, cells=None):
+    """The stiff cantilever (E of SETTINGS['small']) in uniform mode at ``level`` of ``count``
+    levels; cells: level-0 cubes along (x, y, z) of the same beam, None: the scene's 8 x 2 x 2."""
     scene = variant(base_scene(), E=SETTINGS["small"]["E"], count=count, mode="uniform", uniform_level=level)
+    if cells is not None:
+        scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, cells=tuple(cells)))
     return dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, element=order))
 
 
 # ---------------------------------------------------------------- statics
-def static_tips(order, count):
+def static_tips(order, count, cells=None):
     """Static tip deflection (m, positive down) of each uniform level 0..count-1, one tree."""
     from hierarchy.tree import build_hierarchy
     from sim.body import level0_mesh
     from sim.elements.shape import HRZ_MASS_FRACTIONS
     from sim.scene import fixed_mask
     from tests.fem_reference import static_displacement
-    scene = scene_for(order, 0, count)
+    scene = scene_for(order, 0, count, cells)
     quadratic = order == "quadratic"
     vertices, tets, _ = level0_mesh(scene.geometry)
     tree = build_hierarchy(vertices, tets, count, quadratic=quadratic)

@@ -56,8 +56,7 @@ def make_run(scene):
     for _ in range(2 * scene.levels.switch_interval):
         run.step(run.current_dt())
     if run.adaptive:  # compile the switch kernels even when no switch happened yet
-        run.sim.switcher.apply_switches()
-        run.sim.switcher.clear_coarsen_marks()
+        run.sim.switcher.compile(run.sim.switching)
     run.sim.stats()
     run.probe_displacements()
     run.reset()   # clears the warm-up's strains too, so the first switch pass sees none

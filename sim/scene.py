@@ -196,10 +196,11 @@ class Levels:
         element computes at the same strain, which bounds the tet's strain range (paper 4.1, DESIGN.md 5): a tet
         of one material has an unbounded range, so only the recovery indicator refines it;
     coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range
-        (where the range is unbounded, of recovery_tol times the body's largest strain);
+        (where the range is unbounded, of recovery_tol times the body's energy RMS strain);
     hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
-    recovery_tol: refine where the strain varies across a tet (recovered nodal strains minus its
-        own) by more than this fraction of the body's largest strain (DESIGN.md 6.3); None: off;
+    recovery_tol: refine where a tet's recovery (Zienkiewicz-Zhu) error estimate, the RMS over its
+        corners of the recovered nodal strain minus its own in its C's energy norm, exceeds this
+        fraction of the body's energy RMS strain (DESIGN.md 6.3); None: off;
     recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
     switch_interval: steps between level-switching passes (strains change little in one step).

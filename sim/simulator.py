@@ -11,6 +11,7 @@ The parts, each in its own module:
 ``Simulator.step`` reads as the table of contents of one step.
 """
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,12 +88,17 @@ class Simulator:
         self.time = 0.0
         self.step_count = 0
         self.finest_active_level = 0
+        self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
 
     # ------------------------------------------------------------ one step
     def step(self, dt_limit=math.inf):
         """One time step no longer than dt_limit (s); returns the SwitchResult of its pass."""
         dt = min(self.time_stepping.dt_for(self.finest_active_level), dt_limit)   # as the step starts
-        switched = self.switch_levels() if self._switch_due() else NO_SWITCH
+        switched = NO_SWITCH
+        if self._switch_due():
+            began = time.perf_counter()   # the pass reads counts back, so it has finished here
+            switched = self.switch_levels()
+            self.switch_seconds += time.perf_counter() - began
         self.advance(dt)
         self.time += dt
         self.step_count += 1
@@ -137,6 +143,7 @@ class Simulator:
         self._rebuilt()
         self.time = 0.0
         self.step_count = 0
+        self.switch_seconds = 0.0
 
     def set_active(self, active):
         """Activate an arbitrary cut of the tree, (T,) bool (tests and tools)."""

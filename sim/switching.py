@@ -58,7 +58,7 @@ NO_SWITCH = SwitchResult(0, 0)
 class LevelSwitcher:
     """One pass of paper 5 over the active set. Scratch: tet_switch (T,) Switch marks;
     node_strain (N, 6) and node_weight (N,) the recovered nodal strain (volume-weighted sums);
-    strain_scale, the largest strain component of the active set; tally (Tally slots)."""
+    strain_scale, the active set's energy RMS strain (see recover_nodal_strain); tally (Tally slots)."""
 
     def __init__(self, model, state, active, element):
         self.model, self.state, self.active, self.element = model, state, active, element
@@ -67,6 +67,7 @@ class LevelSwitcher:
         self.node_strain = ti.Vector.field(6, float, N)
         self.node_weight = ti.field(float, N)
         self.strain_scale = ti.field(float, ())
+        self.energy_sums = ti.field(float, 2)   # sum V e.C e and sum V lambda_max(C) over the active tets
         self.tally = ti.field(ti.i32, len(Tally))
         self.node_switched = ti.field(ti.i32, N)               # a node of a switched family this pass
         self.momentum = ti.Vector.field(3, float, 4)           # linear, angular: before, then after
@@ -80,23 +81,36 @@ class LevelSwitcher:
     def switch_levels(self, options):
         """Mark refinements and coarsenings, apply them and rebuild the active set.
         Returns a SwitchResult, from one small read of the tallies."""
+        self._mark(options)
+        tally = self.tally.to_numpy()
+        result = SwitchResult(int(tally[Tally.REFINED]), int(tally[Tally.COARSENED]))
+        if result.switched:
+            self._apply()
+        return result
+
+    def compile(self, options):
+        """Run every kernel of a pass once with nothing switched, so that no later (timed) pass
+        includes JIT compilation; the state is left as it was, up to round-off."""
+        self._mark(options)
+        self.tet_switch.fill(Switch.KEEP)
+        self._apply()
+
+    def _mark(self, options):
         recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
         if recovery > 0:
             self.recover_nodal_strain()
         self.mark_refinements(options.max_level, recovery, options.recovery_floor)
         self.mark_coarsenings(options.hysteresis, options.coarsen_tol, recovery, options.recovery_floor)
-        tally = self.tally.to_numpy()
-        result = SwitchResult(int(tally[Tally.REFINED]), int(tally[Tally.COARSENED]))
-        if result.switched:
-            self._measure_momentum(0)
-            self.apply_switches()
-            self.clear_coarsen_marks()
-            self.active.rebuild()
-            self._measure_momentum(1)
-            self._restore_momentum()
-            self.node_switched.fill(0)
-            self.active.resolve_hanging_kernel()
-        return result
+
+    def _apply(self):
+        self._measure_momentum(0)
+        self.apply_switches()
+        self.clear_coarsen_marks()
+        self.active.rebuild()
+        self._measure_momentum(1)
+        self._restore_momentum()
+        self.node_switched.fill(0)
+        self.active.resolve_hanging_kernel()
 
     # ------------------------------------------------------------ momentum across a switch
     @ti.kernel
@@ -167,32 +181,40 @@ class LevelSwitcher:
     # ------------------------------------------------------------ indicators
     @ti.kernel
     def recover_nodal_strain(self):
-        """Volume-weighted nodal average of the active tets' strains at each vertex (Zienkiewicz-Zhu
-        style): their constant strains (linear), their own strain fields at that corner
-        (quadratic: the strain varies linearly inside, so a tet's mean is no nodal value);
-        and the largest strain component of the active set."""
+        """Volume-weighted nodal average of the active tets' strains at each node (Zienkiewicz-Zhu
+        style): their constant strains (linear), their own strain fields at that node, corner
+        or edge midpoint (quadratic: the strain varies inside, so a tet's mean is no nodal value);
+        and the scale errors are measured against: the energy RMS strain of the active set,
+        sqrt(sum V e.C e / sum V lambda_max(C)). An RMS, not the largest strain: a stress
+        singularity (a clamped corner) would otherwise raise everyone's threshold and leave
+        the rest of the body under-refined (measured: tighter tolerances gave larger errors)."""
         per = ti.static(self.element.node_count)
-        self.strain_scale[None] = 0.0
+        self.energy_sums[0] = 0.0
+        self.energy_sums[1] = 0.0
+        ti.loop_config(serialize=True)   # a fixed summation order: runs repeat bitwise
+        for k in range(self.active.counts[Count.ACTIVE]):
+            t = self.active.active_list[k]
+            row = self.model.tet_constants[t]
+            e = self.state.tet_strain[t]
+            self.energy_sums[0] += self.model.tet_rest_volume[t] * e.dot(self.model.constants_C[row] @ e)
+            self.energy_sums[1] += self.model.tet_rest_volume[t] * self.model.constants_stiffness[row]
+        self.strain_scale[None] = ti.sqrt(self.energy_sums[0] / self.energy_sums[1])
         for n in range(self.active.counts[Count.NEEDED]):
             i = self.active.needed_list[n]
             strain = ti.Vector.zero(float, 6)
             weight = 0.0
-            largest = 0.0  # of the incident tets' strains: one atomic per vertex, not per tet
             for e in range(self.active.vertex_node_start[i], self.active.vertex_node_start[i + 1]):
                 t = self.active.active_list[self.active.vertex_nodes[e] // per]
-                largest = ti.max(largest, ti.abs(self.state.tet_strain[t]).max())
                 if ti.static(self.model.quadratic):
-                    # the incident tets' own strain fields at this corner (edge nodes get none)
+                    # the incident tets' own strain fields at this node (corner or edge node)
                     j = self.active.vertex_nodes[e] % per
-                    if j < 4:
-                        strain += self.model.tet_rest_volume[t] * self.element.corner_strain(t, j)
-                        weight += self.model.tet_rest_volume[t]
+                    strain += self.model.tet_rest_volume[t] * self.element.node_strain(t, j)
+                    weight += self.model.tet_rest_volume[t]
                 else:
                     strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
                     weight += self.model.tet_rest_volume[t]
             self.node_strain[i] = strain
             self.node_weight[i] = weight
-            ti.atomic_max(self.strain_scale[None], largest)
 
     @ti.func
     def _range_half_width(self, row):
@@ -208,29 +230,42 @@ class LevelSwitcher:
         return ok
 
     @ti.func
+    def _own_strain(self, t, j, e):
+        """Tet t's own strain at its node j: its constant strain e (linear), its field there (quadratic)."""
+        out = e
+        if ti.static(self.model.quadratic):
+            out = self.element.node_strain(t, j)
+        return out
+
+    @ti.func
     def _recovery_ok(self, t, e, threshold):
-        """Every corner's recovered strain lies within ``threshold`` of the tet's own there: its
-        constant strain e (linear), its own field at that corner (quadratic)."""
-        ok = 1
-        for j in ti.static(range(4)):
-            i = self.model.tet_vertices[t][j]
+        """The tet's recovery error estimate is at most ``threshold`` (a strain): the RMS over
+        its nodes of the recovered strain minus its own there (its constant strain e at the
+        corners, linear; its own field at its 10 nodes, quadratic), in the energy norm of its
+        C divided by lambda_max(C), the same units as strain_scale."""
+        row = self.model.tet_constants[t]
+        C = self.model.constants_C[row]
+        per = ti.static(self.element.node_count)
+        error = 0.0
+        nodes = self.element.tet_nodes[t]
+        for j in range(per):   # a runtime loop: one copy of node_strain to compile, not ten
+            i = 0
+            for m in ti.static(range(per)):   # nodes[j] without dynamic indexing
+                if m == j:
+                    i = nodes[m]
             if self.node_weight[i] > 0.0:
-                own = e
-                if ti.static(self.model.quadratic):
-                    own = self.element.corner_strain(t, j)
-                d = self.node_strain[i] / self.node_weight[i] - own
-                if ti.abs(d).max() > threshold:
-                    ok = 0
-        return ok
+                d = self.node_strain[i] / self.node_weight[i] - self._own_strain(t, j, e)
+                error += d.dot(C @ d) / per
+        return error <= threshold * threshold * self.model.constants_stiffness[row]
 
     # ------------------------------------------------------------ marks
     @ti.kernel
     def mark_refinements(self, max_level: ti.i32, recovery_tol: float, recovery_floor: float):
         """Paper 5: refine an active tet whose level selection condition fails. With the
-        recovery indicator on (recovery_tol > 0), also refine where the strain varies
-        across the tet (its corners' recovered strains differ from its own) by more than
-        recovery_tol times the body's largest strain (at least recovery_floor): a coarse
-        tet that bends has a small mean strain but a large variation (DESIGN 6.3)."""
+        recovery indicator on (recovery_tol > 0), also refine where its recovery error
+        estimate (_recovery_ok) exceeds recovery_tol times the body's energy RMS strain (at
+        least recovery_floor): a coarse tet that bends has a small mean strain but a large
+        variation (DESIGN 6.3)."""
         self.tally[Tally.REFINED] = 0
         self.tally[Tally.COARSENED] = 0
         for k in range(self.active.counts[Count.ACTIVE]):
@@ -296,7 +331,7 @@ class LevelSwitcher:
     def _agreement_scale(self, recovery_tol, recovery_floor):
         """The strain by which children may disagree with their parent and still coarsen, when
         no finite admissible range sets it: the recovery tolerance (0.1 when off) times the
-        body's largest strain (at least recovery_floor)."""
+        body's energy RMS strain (at least recovery_floor)."""
         tol = ti.select(recovery_tol > 0.0, recovery_tol, 0.1)
         return tol * ti.max(self.strain_scale[None], recovery_floor)
 
@@ -304,7 +339,7 @@ class LevelSwitcher:
     def _children_follow_parent(self, p, coarsen_tol, recovery_tol, recovery_floor):
         """Paper 5 (iii) for quadratic elements: coarsening drops the children's edge nodes, so
         it is allowed when they deviate from the parent's quadratic interpolant by at most
-        coarsen_tol x (the recovery tolerance, 0.1 when off) x the body's largest strain
+        coarsen_tol x (the recovery tolerance, 0.1 when off) x the body's energy RMS strain
         (at least recovery_floor), as a fraction of the parent's size (DESIGN 3.1)."""
         allowed = coarsen_tol * self._agreement_scale(recovery_tol, recovery_floor) * \
             ti.pow(self.model.tet_rest_volume[p], 1.0 / 3.0)

@@ -275,3 +275,99 @@ def test_rest_never_switches_and_bending_refines_locally(tree, sim):
     centroid_x = tree.vertex_rest[tree.tet_vertices].mean(axis=1)[:, 0]
     assert tree.tet_level[active & (centroid_x < 0.25)].max() > 0, "the root must refine"
     assert np.all(tree.tet_level[active & (centroid_x > 0.75)] == 0), "the free end must stay coarse"
+
+
+# ------------------------------------------------------------------ accuracy and steadiness
+CANTILEVER_E = 1.0e7   # beam theory: 1.2 % root strain under gravity, first bending mode 25 rad/s
+CANTILEVER_MAX_LEVEL = 1
+# recovery_tol, loosest first; the last refines everything the run may use
+TOLERANCE_SEQUENCE = (0.4, 0.2, 0.1, 0.05, 1e-9)
+SETTLE_STEPS, SWITCH_INTERVAL = 5000, 8
+
+
+@pytest.fixture(scope="module")
+def cantilever(tree):
+    """The clamped beam with the constants a homogeneous body gets from the precompute (an
+    unbounded range at every level: only the recovery indicator refines), damped near
+    critically (2 omega_1) so that it settles under gravity."""
+    T = tree.tet_count
+    C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (T, 6, 6)).copy()
+    constants = Constants.from_per_tet(C, 1e-4 * C, np.full((T, 6), -np.inf), np.full((T, 6), np.inf))
+    fixed = tree.vertex_rest[:, 0] <= 1e-9
+    return Simulator(tree, constants, np.full(T, RHO), fixed, gravity=(0, -9.81, 0), damping=50.0)
+
+
+def settle(tree, sim, options):
+    """Steps from rest at CANTILEVER_MAX_LEVEL, at its dt, switching every SWITCH_INTERVAL steps
+    from the first interval on (options None: never, the uniform run). At rest every tet would
+    coarsen at once; a step later the strain varies, and a tolerance small enough refines
+    everything, so that run stays uniform. Returns the tip deflection (mean y displacement of
+    the free end's level-0 vertices), the switches of the last third and the level counts."""
+    from sim.timestep import stable_dt_per_level
+    C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (tree.tet_count, 6, 6))
+    dt = 0.4 * stable_dt_per_level(tree, C, 1e-4 * C, np.full(tree.tet_count, RHO))[0][CANTILEVER_MAX_LEVEL]
+    sim.reset(CANTILEVER_MAX_LEVEL)
+    late_switches = 0
+    for step in range(SETTLE_STEPS):
+        if options is not None and step % SWITCH_INTERVAL == 0 and step > 0:
+            result = sim.switch_levels(options)
+            if step >= 2 * SETTLE_STEPS // 3:
+                late_switches += result.refined + result.coarsened
+        sim.advance(dt)
+    tip = np.flatnonzero((tree.vertex_rest[:, 0] >= 1.0 - 1e-9) & (tree.vertex_level == 0))
+    x = sim.state.x.to_numpy()
+    return float(np.mean(x[tip, 1] - tree.vertex_rest[tip, 1])), late_switches, sim.stats()["active_per_level"]
+
+
+def test_adaptive_converges_to_uniform_and_settles_on_steady_levels(tree, cantilever):
+    """As the recovery tolerance shrinks over TOLERANCE_SEQUENCE, the settled tip's error
+    against the uniform run at the max level never grows, and with everything refined it is
+    round-off; under the constant load the levels stop changing (no switch in the last third
+    of each run)."""
+    reference, _, _ = settle(tree, cantilever, None)
+    assert reference < -1e-3, "the beam must bend"
+    errors = []
+    for tol in TOLERANCE_SEQUENCE:
+        options = SwitchingOptions(max_level=CANTILEVER_MAX_LEVEL, hysteresis=0.7, coarsen_tol=0.25,
+                                   recovery_tol=tol)
+        tip, late, per_level = settle(tree, cantilever, options)
+        errors.append(abs(tip / reference - 1.0))
+        assert late == 0, f"recovery_tol {tol}: {late} switches after the beam settled ({per_level})"
+    assert all(b <= a + 1e-12 for a, b in zip(errors, errors[1:])), errors
+    assert errors[0] > 1e-3, f"the loosest tolerance should leave some error: {errors}"
+    assert errors[-1] < ROUNDOFF, errors
+
+
+def test_ten_thousand_steps_at_the_mixed_level_dt_stay_stable(tree, cantilever):
+    """Adaptive quadratic run through Simulator.step: the step follows the finest active
+    level (dt_safety 0.4 of its stable limit) while levels switch every 8 steps; 10,000 steps
+    from rest under gravity end settled on mixed levels, with no blow-up on the way."""
+    from sim.simulator import TimeStepping
+    from sim.timestep import stable_dt_per_level
+    C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (tree.tet_count, 6, 6))
+    limits = stable_dt_per_level(tree, C, 1e-4 * C, np.full(tree.tet_count, RHO))[0]
+    sim = cantilever
+    sim.time_stepping = TimeStepping(limits)
+    sim.switching = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.25, recovery_tol=0.1)
+    sim.switch_interval = SWITCH_INTERVAL
+    try:
+        sim.reset(0)
+        fastest, levels_seen = 0.0, set()
+        for step in range(10_000):
+            sim.step()
+            if step % 500 == 0:
+                v = sim.state.v.to_numpy()
+                assert np.all(np.isfinite(v)), f"step {step}: non-finite velocities"
+                fastest = max(fastest, float(np.abs(v).max()))
+                levels_seen.add(sim.finest_active_level)
+        x = sim.state.x.to_numpy()
+        assert np.all(np.isfinite(x))
+        per_level = sim.stats()["active_per_level"]
+    finally:
+        sim.switching, sim.time_stepping = None, None
+    assert sum(1 for n in per_level if n) >= 2, f"the levels should be mixed at the end: {per_level}"
+    assert max(levels_seen) >= 1, f"the step never followed a finer level: {levels_seen}"
+    # The beam sags by about 2.4 cm; an instability would outgrow these by orders of magnitude.
+    assert fastest < 1.0, f"a node reached {fastest:.3g} m/s"
+    mass = RHO * tree.tet_rest_volume[tree.tet_level == 0].sum()
+    assert sim.kinetic_energy() < mass * 9.81 * 0.05, "more kinetic energy than gravity can supply"

@@ -4,7 +4,7 @@ The reference (tests/data/cantilever_30_frames.npz) runs the linear elements tha
 default before issue 13; it was recorded before the ``sim/`` restructuring (issue 12),
 again after the momentum correction of switches (issue 15) and after the like-with-like
 level selection condition (issue 14: the homogeneous cantilever's ranges are unbounded,
-so only the recovery indicator refines it). It must keep coming out bitwise: a change that
+so only the recovery indicator refines it) and the energy-norm recovery indicator (issue 15). It must keep coming out bitwise: a change that
 alters any result of the linear path shows up here. Bitwise holds for one build on one
 processor (Taichi compiles with fast math for the host's instruction set), so on another
 processor the run is compared with a tolerance instead, and the test says so. Regenerate

@@ -72,12 +72,17 @@ class QuadraticTet:
         return out
 
     @ti.func
-    def corner_strain(self, t, c):
-        """Green strain (Voigt) of tet t's own field at its corner c (the strain varies linearly
-        over a quadratic element; the recovery indicator compares these across elements)."""
+    def node_strain(self, t, j):
+        """Green strain (Voigt) of tet t's own field at its node j (0..3 corners, 4..9 edge
+        midpoints; the strain varies over a quadratic element, so the recovery indicator
+        compares these across elements)."""
         l = ti.Vector.zero(float, 4)
         for i in ti.static(range(4)):
-            l[i] = ti.select(i == c, 1.0, 0.0)
+            l[i] = ti.select(i == j, 1.0, 0.0)
+        for k in ti.static(range(6)):
+            if j == 4 + k:
+                l[EDGES[k][0]] = 0.5
+                l[EDGES[k][1]] = 0.5
         G = self._shape_gradients(self._barycentric_gradients(t), l)
         return strain_voigt(green_strain(self._gather(t, self.state.x) @ G))
 
