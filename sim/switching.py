@@ -97,10 +97,19 @@ class LevelSwitcher:
 
     def _mark(self, options):
         recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
-        if recovery > 0:
-            self.recover_nodal_strain()
-        self.mark_refinements(options.max_level, recovery, options.recovery_floor)
-        self.mark_coarsenings(options.hysteresis, options.coarsen_tol, recovery, options.recovery_floor)
+        self.mark(recovery > 0, options.max_level, recovery, options.recovery_floor, options.hysteresis,
+                  options.coarsen_tol)
+
+    @ti.kernel
+    def mark(self, with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float, recovery_floor: float,
+             hysteresis: float, coarsen_tol: float):
+        """The marks of one pass in one launch (each launch costs about as much as the
+        marking itself on small bodies): the recovery indicator's nodal strains when it is
+        on, then refinements, then coarsenings (each loop waits for the one before)."""
+        if ti.static(with_recovery):
+            self._recover_nodal_strain()
+        self._mark_refinements(max_level, recovery_tol, recovery_floor)
+        self._mark_coarsenings(hysteresis, coarsen_tol, recovery_tol, recovery_floor)
 
     def _apply(self):
         self._measure_momentum(0)
@@ -181,6 +190,10 @@ class LevelSwitcher:
     # ------------------------------------------------------------ indicators
     @ti.kernel
     def recover_nodal_strain(self):
+        self._recover_nodal_strain()
+
+    @ti.func
+    def _recover_nodal_strain(self):
         """Volume-weighted nodal average of the active tets' strains at each node (Zienkiewicz-Zhu
         style): their constant strains (linear), their own strain fields at that node, corner
         or edge midpoint (quadratic: the strain varies inside, so a tet's mean is no nodal value);
@@ -261,6 +274,10 @@ class LevelSwitcher:
     # ------------------------------------------------------------ marks
     @ti.kernel
     def mark_refinements(self, max_level: ti.i32, recovery_tol: float, recovery_floor: float):
+        self._mark_refinements(max_level, recovery_tol, recovery_floor)
+
+    @ti.func
+    def _mark_refinements(self, max_level, recovery_tol, recovery_floor):
         """Paper 5: refine an active tet whose level selection condition fails. With the
         recovery indicator on (recovery_tol > 0), also refine where its recovery error
         estimate (_recovery_ok) exceeds recovery_tol times the body's energy RMS strain (at
@@ -288,6 +305,10 @@ class LevelSwitcher:
     @ti.kernel
     def mark_coarsenings(self, hysteresis: float, coarsen_tol: float, recovery_tol: float,
                          recovery_floor: float):
+        self._mark_coarsenings(hysteresis, coarsen_tol, recovery_tol, recovery_floor)
+
+    @ti.func
+    def _mark_coarsenings(self, hysteresis, coarsen_tol, recovery_tol, recovery_floor):
         """Paper 5: make the parent active when (i) its own strain satisfies its condition
         (within the hysteresis fraction), (ii) all 8 children are active and none refines,
         (iii) every child's strain agrees with the parent's within coarsen_tol of the range
