@@ -23,7 +23,6 @@ apply, rebuild, momentum restore) over the total. Mean active elements per level
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import tempfile

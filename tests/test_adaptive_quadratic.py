@@ -237,10 +237,15 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
 
 
 # ------------------------------------------------------------------ stability
-def quadratic_dt(tree, E_):
+def level_dt_limits(tree, E_, viscosity_time=0.0):
+    """Stable dt per level (s) of the tree in one material, with D = viscosity_time C."""
     from sim.timestep import stable_dt_per_level
     C = np.broadcast_to(isotropic_stiffness(E_, NU), (tree.tet_count, 6, 6))
-    return 0.4 * stable_dt_per_level(tree, C, 0.0 * C, np.full(tree.tet_count, RHO))[0][-1]
+    return stable_dt_per_level(tree, C, viscosity_time * C, np.full(tree.tet_count, RHO))[0]
+
+
+def quadratic_dt(tree, E_):
+    return 0.4 * level_dt_limits(tree, E_)[-1]
 
 
 def test_rest_never_switches_and_bending_refines_locally(tree, sim):
@@ -280,6 +285,7 @@ def test_rest_never_switches_and_bending_refines_locally(tree, sim):
 # ------------------------------------------------------------------ accuracy and steadiness
 CANTILEVER_E = 1.0e7   # beam theory: 1.2 % root strain under gravity, first bending mode 25 rad/s
 CANTILEVER_MAX_LEVEL = 1
+CANTILEVER_VISCOSITY_TIME = 1e-4   # s: D = this x C
 # recovery_tol, loosest first; the last refines everything the run may use
 TOLERANCE_SEQUENCE = (0.4, 0.2, 0.1, 0.05, 1e-9)
 SETTLE_STEPS, SWITCH_INTERVAL = 5000, 8
@@ -292,7 +298,8 @@ def cantilever(tree):
     critically (2 omega_1) so that it settles under gravity."""
     T = tree.tet_count
     C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (T, 6, 6)).copy()
-    constants = Constants.from_per_tet(C, 1e-4 * C, np.full((T, 6), -np.inf), np.full((T, 6), np.inf))
+    constants = Constants.from_per_tet(C, CANTILEVER_VISCOSITY_TIME * C, np.full((T, 6), -np.inf),
+                                       np.full((T, 6), np.inf))
     fixed = tree.vertex_rest[:, 0] <= 1e-9
     return Simulator(tree, constants, np.full(T, RHO), fixed, gravity=(0, -9.81, 0), damping=50.0)
 
@@ -303,9 +310,7 @@ def settle(tree, sim, options):
     coarsen at once; a step later the strain varies, and a tolerance small enough refines
     everything, so that run stays uniform. Returns the tip deflection (mean y displacement of
     the free end's level-0 vertices), the switches of the last third and the level counts."""
-    from sim.timestep import stable_dt_per_level
-    C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (tree.tet_count, 6, 6))
-    dt = 0.4 * stable_dt_per_level(tree, C, 1e-4 * C, np.full(tree.tet_count, RHO))[0][CANTILEVER_MAX_LEVEL]
+    dt = 0.4 * level_dt_limits(tree, CANTILEVER_E, CANTILEVER_VISCOSITY_TIME)[CANTILEVER_MAX_LEVEL]
     sim.reset(CANTILEVER_MAX_LEVEL)
     late_switches = 0
     for step in range(SETTLE_STEPS):
@@ -343,11 +348,8 @@ def test_ten_thousand_steps_at_the_mixed_level_dt_stay_stable(tree, cantilever):
     level (dt_safety 0.4 of its stable limit) while levels switch every 8 steps; 10,000 steps
     from rest under gravity end settled on mixed levels, with no blow-up on the way."""
     from sim.simulator import TimeStepping
-    from sim.timestep import stable_dt_per_level
-    C = np.broadcast_to(isotropic_stiffness(CANTILEVER_E, NU), (tree.tet_count, 6, 6))
-    limits = stable_dt_per_level(tree, C, 1e-4 * C, np.full(tree.tet_count, RHO))[0]
     sim = cantilever
-    sim.time_stepping = TimeStepping(limits)
+    sim.time_stepping = TimeStepping(level_dt_limits(tree, CANTILEVER_E, CANTILEVER_VISCOSITY_TIME))
     sim.switching = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.25, recovery_tol=0.1)
     sim.switch_interval = SWITCH_INTERVAL
     try:
