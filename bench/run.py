@@ -55,8 +55,10 @@ def make_run(scene):
     run = Run(scene, SCENES_DIR, log=quiet)
     for _ in range(2 * scene.levels.switch_interval):
         run.step(run.current_dt())
-    if run.adaptive:  # compile the switch kernels even when no switch happened yet
+    if run.adaptive:  # compile the switch kernels even when no switch happened yet,
         run.sim.switcher.compile(run.sim.switching)
+        run.sim.advance_parallel(run.current_dt())   # and both step paths: the active count may cross
+        run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
     run.sim.stats()
     run.probe_displacements()
     run.reset()   # clears the warm-up's strains too, so the first switch pass sees none

@@ -188,14 +188,11 @@ class Run:
     def advance_frame(self):
         """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
         frame_end = (self.frame + 1) * self.scene.simulation.frame_time
-        steps = refinements = coarsenings = 0
+        self._snapshot = None
         ti.sync()
         start = time.perf_counter()
-        while self.time < frame_end - 1e-12:
-            switched = self.step(frame_end - self.time)
-            refinements += switched.refined
-            coarsenings += switched.coarsened
-            steps += 1
+        steps, switched = self.sim.advance_to(frame_end)
+        refinements, coarsenings = switched.refined, switched.coarsened
         ti.sync()
         seconds = time.perf_counter() - start
         self.frame += 1

@@ -23,7 +23,12 @@ from sim.elements import LinearTet, QuadraticTet
 from sim.forces import ElementForces
 from sim.model import Model
 from sim.state import State
-from sim.switching import NO_SWITCH, LevelSwitcher
+
+# Active tets up to which a CPU run takes its steps serially, several per launch: below it a
+# launch (~60 us) and a thread-pool hand-off per loop (~15 us) cost more than the second thread
+# gains (bench/run.py measures the crossover).
+SERIAL_MAX_ACTIVE = 600
+from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
 
 
 @dataclass(frozen=True)
@@ -89,26 +94,90 @@ class Simulator:
         self.step_count = 0
         self.finest_active_level = 0
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
+        self.active_count = 0
+        self.serial_steps = ti.lang.impl.current_cfg().arch == ti.cpu   # never on a GPU: one thread
 
-    # ------------------------------------------------------------ one step
+    # ------------------------------------------------------------ stepping
     def step(self, dt_limit=math.inf):
         """One time step no longer than dt_limit (s); returns the SwitchResult of its pass."""
-        dt = min(self.time_stepping.dt_for(self.finest_active_level), dt_limit)   # as the step starts
-        switched = NO_SWITCH
-        if self._switch_due():
-            began = time.perf_counter()   # the pass reads counts back, so it has finished here
-            switched = self.switch_levels()
-            self.switch_seconds += time.perf_counter() - began
-        self.advance(dt)
+        switched = self._pass_if_due()
+        dt = min(self.time_stepping.dt_for(self.finest_active_level), dt_limit)
+        self.advance(dt, 1)
         self.time += dt
         self.step_count += 1
         return switched
 
+    def advance_to(self, end_time):
+        """Steps until ``end_time`` (s), the last one shortened to land on it, with a switching
+        pass before every switch_interval-th step, as ``step`` would. Returns (steps taken,
+        SwitchResult summed over the passes).
+
+        The steps with one dt between two passes go to the device together: on the CPU a
+        small active set takes them in one serial launch (advance_serial), since a launch
+        costs more than a step of a few hundred elements; otherwise one launch a step."""
+        taken, refined, coarsened = 0, 0, 0
+        while self.time < end_time - 1e-12:
+            switched = self._pass_if_due()
+            refined += switched.refined
+            coarsened += switched.coarsened
+            dt = self.time_stepping.dt_for(self.finest_active_level)   # after the pass: a refinement shortens it
+            # Full steps up to the next pass or the end (the clock adds up as step by step).
+            full, clock, room = 0, self.time, self._steps_to_next_pass()
+            while full < room and end_time - clock >= dt:
+                clock += dt
+                full += 1
+            if full == 0:   # what is left is shorter than a step
+                full, dt = 1, end_time - self.time
+                clock = self.time + dt
+            self.advance(dt, full)
+            self.time = clock
+            self.step_count += full
+            taken += full
+        return taken, SwitchResult(refined, coarsened)
+
+    def _pass_if_due(self):
+        if self.switching is None or self.step_count % self.switch_interval != 0:
+            return NO_SWITCH
+        began = time.perf_counter()   # the pass reads counts back, so it has finished here
+        switched = self.switch_levels()
+        self.switch_seconds += time.perf_counter() - began
+        return switched
+
+    def _steps_to_next_pass(self):
+        if self.switching is None:
+            return math.inf
+        return self.switch_interval - self.step_count % self.switch_interval
+
+    def advance(self, dt, count=1):
+        """``count`` steps of symplectic Euler of the active set with one dt (s), no switching
+        pass: one serial launch for all of them on the CPU when the active set is small,
+        else one parallel launch a step (advance_parallel)."""
+        if self._serial():
+            self.advance_serial(dt, count)
+        else:
+            for _ in range(count):
+                self.advance_parallel(dt)
+
+    def _serial(self):
+        return self.serial_steps and self.active_count <= SERIAL_MAX_ACTIVE
+
     @ti.kernel
-    def advance(self, dt: float):
-        """Symplectic Euler of the active set in one kernel launch (each launch costs ~60 us
-        here). Hanging vertices are put back on their parent edges last, so positions read
-        between steps are crack-free."""
+    def advance_parallel(self, dt: float):
+        """One step in one kernel launch (each launch costs ~60 us here, and each of its
+        loops a thread-pool hand-off). Hanging vertices are put back on their masters last,
+        so positions read between steps are crack-free."""
+        self._step(dt)
+
+    @ti.kernel
+    def advance_serial(self, dt: float, count: ti.i32):
+        """``count`` steps of ``advance_parallel`` in one launch, on one thread: the same
+        arithmetic in the same order (tests/test_bitwise.py), without the per-launch cost."""
+        ti.loop_config(serialize=True)
+        for _ in range(count):
+            self._step(dt)
+
+    @ti.func
+    def _step(self, dt):
         self.forces.compute()                        # strain, stress, nodal forces of active tets
         self.active.gather_to_masters(self.forces.f)  # forces on hanging vertices go to their masters
         self._integrate(dt)                          # free vertices, then contact
@@ -125,14 +194,11 @@ class Simulator:
             self.state.v[i] = v
             self.state.x[i] = x
 
-    def _switch_due(self):
-        return self.switching is not None and self.step_count % self.switch_interval == 0
-
     def switch_levels(self, options=None):
         """One pass of paper 5 (with the run's options unless given); returns a SwitchResult."""
-        result = self.switcher.switch_levels(options or self.switching)
+        result = self.switcher.switch_levels(options or self.switching, serial=self._serial())
         if result.switched:   # only then does the host learn anything new
-            self.finest_active_level = int(self.active.counts.to_numpy()[Count.FINEST_LEVEL])
+            self._read_counts()
         return result
 
     # ------------------------------------------------------------ setting the state
@@ -152,7 +218,12 @@ class Simulator:
 
     def _rebuilt(self):
         self.active.rebuild()
-        self.finest_active_level = int(self.active.counts.to_numpy()[Count.FINEST_LEVEL])
+        self._read_counts()
+
+    def _read_counts(self):
+        counts = self.active.counts.to_numpy()
+        self.finest_active_level = int(counts[Count.FINEST_LEVEL])
+        self.active_count = int(counts[Count.ACTIVE])
 
     def set_positions(self, x):
         """Positions (N, 3) m, cast to the fields' float type; hanging vertices follow their masters."""

@@ -78,12 +78,12 @@ class LevelSwitcher:
         self.node_strain.fill(0.0)
         self.node_weight.fill(0.0)
 
-    def switch_levels(self, options):
+    def switch_levels(self, options, serial=False):
         """Mark refinements and coarsenings, apply them and rebuild the active set.
-        Returns a SwitchResult, from one small read of the tallies."""
-        self._mark(options)
-        tally = self.tally.to_numpy()
-        result = SwitchResult(int(tally[Tally.REFINED]), int(tally[Tally.COARSENED]))
+        serial: the marks on one thread (a small active set: see Simulator.advance).
+        Returns a SwitchResult, read back with the marks' launch."""
+        refined, coarsened = self._mark(options, serial)
+        result = SwitchResult(int(refined), int(coarsened))
         if result.switched:
             self._apply()
         return result
@@ -91,21 +91,33 @@ class LevelSwitcher:
     def compile(self, options):
         """Run every kernel of a pass once with nothing switched, so that no later (timed) pass
         includes JIT compilation; the state is left as it was, up to round-off."""
-        self._mark(options)
+        for serial in (False, True):
+            self._mark(options, serial)
         self.tet_switch.fill(Switch.KEEP)
         self._apply()
 
-    def _mark(self, options):
+    def _mark(self, options, serial):
         recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
-        self.mark(recovery > 0, options.max_level, recovery, options.recovery_floor, options.hysteresis,
-                  options.coarsen_tol)
+        return self.mark(serial, recovery > 0, options.max_level, recovery, options.recovery_floor,
+                         options.hysteresis, options.coarsen_tol)
 
     @ti.kernel
-    def mark(self, with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float, recovery_floor: float,
-             hysteresis: float, coarsen_tol: float):
+    def mark(self, serial: ti.template(), with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
+             recovery_floor: float, hysteresis: float, coarsen_tol: float) -> ti.types.vector(2, ti.i32):
         """The marks of one pass in one launch (each launch costs about as much as the
         marking itself on small bodies): the recovery indicator's nodal strains when it is
-        on, then refinements, then coarsenings (each loop waits for the one before)."""
+        on, then refinements, then coarsenings (each loop waits for the one before).
+        Returns the tallies (refined, coarsened)."""
+        if ti.static(serial):
+            ti.loop_config(serialize=True)
+            for _ in range(1):   # the loops inside run on this one thread, with no hand-offs
+                self._marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+        else:
+            self._marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+        return ti.Vector([self.tally[Tally.REFINED], self.tally[Tally.COARSENED]])
+
+    @ti.func
+    def _marks(self, with_recovery: ti.template(), max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol):
         if ti.static(with_recovery):
             self._recover_nodal_strain()
         self._mark_refinements(max_level, recovery_tol, recovery_floor)

@@ -4,7 +4,8 @@ The reference (tests/data/cantilever_30_frames.npz) runs the linear elements tha
 default before issue 13; it was recorded before the ``sim/`` restructuring (issue 12),
 again after the momentum correction of switches (issue 15) and after the like-with-like
 level selection condition (issue 14: the homogeneous cantilever's ranges are unbounded,
-so only the recovery indicator refines it) and the energy-norm recovery indicator (issue 15). It must keep coming out bitwise: a change that
+so only the recovery indicator refines it) and the energy-norm recovery indicator (issue 15), and when the step after a switching
+pass took the dt of the finer level it may have made (issue 16's batched steps). It must keep coming out bitwise: a change that
 alters any result of the linear path shows up here. Bitwise holds for one build on one
 processor (Taichi compiles with fast math for the host's instruction set), so on another
 processor the run is compared with a tolerance instead, and the test says so. Regenerate
@@ -27,8 +28,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REFERENCE = os.path.join(ROOT, "tests", "data", "cantilever_30_frames.npz")
 FRAMES = 30
 # Another processor: the tip may differ by round-off amplified over 8,000 steps and by a
-# switch decided a step apart; a change of the physics (dt, masses, forces) moves it by more.
-OTHER_MACHINE_TIP_TOL = 2e-3   # of the largest tip deflection
+# switch decided a step apart (2.9e-3 measured between an Intel Xeon and an AMD EPYC); on the
+# reference's own processor every bit is compared.
+OTHER_MACHINE_TIP_TOL = 1e-2   # of the largest tip deflection
 
 
 def machine_signature():
@@ -100,6 +102,23 @@ def test_reset_then_run_repeats_the_first_run_bitwise(cantilever):
         rows = run_rows(run, 12)
         runs.append((rows, run.snapshot().x.copy(), run.snapshot().v.copy()))
     (rows_a, x_a, v_a), (rows_b, x_b, v_b) = runs
+    assert rows_a == rows_b
+    assert np.array_equal(x_a, x_b) and np.array_equal(v_a, v_b)
+
+
+def test_serial_steps_repeat_the_parallel_ones_bitwise(cantilever):
+    """A CPU run of a small active set takes several steps per serial launch (Simulator
+    advance_serial); one parallel launch per step must give the same bits."""
+    run = cantilever
+    runs = []
+    for serial in (True, False):
+        run.sim.serial_steps = serial
+        run.reset()
+        rows = run_rows(run, 8)
+        runs.append((rows, run.snapshot().x.copy(), run.snapshot().v.copy()))
+    run.sim.serial_steps = True
+    (rows_a, x_a, v_a), (rows_b, x_b, v_b) = runs
+    assert sum(r["steps"] for r in rows_a) > 1000 and sum(r["refinements"] for r in rows_a) > 0   # it switched
     assert rows_a == rows_b
     assert np.array_equal(x_a, x_b) and np.array_equal(v_a, v_b)
 
