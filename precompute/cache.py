@@ -51,7 +51,8 @@ def cache_key(tree, fine_C, fine_D, linear_tol, samples, symmetry):
 
 def _update(digest, array):
     digest.update(f"{array.dtype.str}{array.shape}".encode())
-    digest.update(memoryview(array).cast("B"))  # the bytes in place, no copy
+    if array.size:   # an empty array (a one-level tree has no coarse constants) has no bytes to view
+        digest.update(memoryview(array).cast("B"))  # the bytes in place, no copy
 
 
 def _payload_checksum(arrays):

@@ -414,6 +414,16 @@ def test_cache_hit_returns_the_same_arrays(tmp_path, cube_tree, cube_inputs):
     assert [f for f in os.listdir(tmp_path) if f.endswith(".tmp")] == []  # the atomic write left no debris
 
 
+def test_a_one_level_tree_is_cached_too(tmp_path):
+    """A tree of one level has no coarse tets: empty arrays, saved and read back all the same."""
+    tree = build_hierarchy(*box_mesh((1, 1, 1), (1.0, 1.0, 1.0)), levels=1, quadratic=True)
+    C = isotropic_stiffness(1e6, 0.3)
+    first = precompute_levels(tree, uniform(tree, C), uniform(tree, 0.01 * C), cache_dir=str(tmp_path), log=quiet)
+    second = precompute_levels(tree, uniform(tree, C), uniform(tree, 0.01 * C), cache_dir=str(tmp_path), log=quiet)
+    assert not first.cache_hit and second.cache_hit
+    assert_same(first, second)
+
+
 def test_cache_misses_when_one_material_changes(tmp_path, cube_tree, cube_inputs):
     fine_C, fine_D = cube_inputs
     base = precompute_levels(cube_tree, fine_C, fine_D, cache_dir=str(tmp_path), log=quiet)
