@@ -185,13 +185,17 @@ class Run:
         self._snapshot = None
         return self.sim.step(dt_limit)
 
+    def advance_to(self, end_time):
+        """Steps until ``end_time`` (s) as frames do (Simulator.advance_to); returns (steps, SwitchResult)."""
+        self._snapshot = None
+        return self.sim.advance_to(end_time)
+
     def advance_frame(self):
         """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
         frame_end = (self.frame + 1) * self.scene.simulation.frame_time
-        self._snapshot = None
         ti.sync()
         start = time.perf_counter()
-        steps, switched = self.sim.advance_to(frame_end)
+        steps, switched = self.advance_to(frame_end)
         refinements, coarsenings = switched.refined, switched.coarsened
         ti.sync()
         seconds = time.perf_counter() - start

@@ -11,6 +11,7 @@ The parts, each in its own module:
 ``Simulator.step`` reads as the table of contents of one step.
 """
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -26,8 +27,22 @@ from sim.state import State
 
 # Active tets up to which a CPU run takes its steps serially, several per launch: below it a
 # launch (~60 us) and a thread-pool hand-off per loop (~15 us) cost more than the second thread
-# gains (bench/run.py measures the crossover).
+# gains (measured here: 24 tets 14 us a step serial vs 127 us parallel, 1536 tets 1000 vs 626 us).
+# $ADAPTIVE_FEM_SERIAL_MAX overrides it; 0: a launch a step always (the tests, which then compile
+# one variant of each kernel; tests/test_bitwise.py checks that both give the same bits).
 SERIAL_MAX_ACTIVE = 600
+SERIAL_ENV = "ADAPTIVE_FEM_SERIAL_MAX"
+
+
+def serial_max_active():
+    """SERIAL_MAX_ACTIVE, or $ADAPTIVE_FEM_SERIAL_MAX when set."""
+    value = os.environ.get(SERIAL_ENV)
+    if value is None:
+        return SERIAL_MAX_ACTIVE
+    try:
+        return int(value)
+    except ValueError:
+        raise ValueError(f"${SERIAL_ENV}: a whole number of tets expected, got {value!r}") from None
 from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
 
 
@@ -95,7 +110,8 @@ class Simulator:
         self.finest_active_level = 0
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
         self.active_count = 0
-        self.serial_steps = ti.lang.impl.current_cfg().arch == ti.cpu   # never on a GPU: one thread
+        # the serial path only on the CPU: on a GPU it would run on one thread
+        self.serial_max_active = serial_max_active() if ti.lang.impl.current_cfg().arch == ti.cpu else 0
 
     # ------------------------------------------------------------ stepping
     def step(self, dt_limit=math.inf):
@@ -159,7 +175,7 @@ class Simulator:
                 self.advance_parallel(dt)
 
     def _serial(self):
-        return self.serial_steps and self.active_count <= SERIAL_MAX_ACTIVE
+        return 0 < self.active_count <= self.serial_max_active
 
     @ti.kernel
     def advance_parallel(self, dt: float):

@@ -9,6 +9,12 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from sim.runner import CACHE_ENV  # noqa: E402
+from sim.simulator import SERIAL_ENV  # noqa: E402
+
+# One launch a step in every test but the bitwise ones (tests/test_bitwise.py): each kernel then
+# compiles in one variant, not two (the JIT is what makes the suite slow), and test_bitwise.py
+# shows the serial path gives the same bits. Subprocesses (main.py) inherit it.
+os.environ[SERIAL_ENV] = "0"
 
 
 @pytest.fixture(scope="session", autouse=True)

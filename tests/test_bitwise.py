@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import taichi as ti
 
+from sim.simulator import SERIAL_MAX_ACTIVE
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REFERENCE = os.path.join(ROOT, "tests", "data", "cantilever_30_frames.npz")
 FRAMES = 30
@@ -67,8 +69,10 @@ def cantilever():
     from sim.loading import load_scene
     from sim.runner import Run
     scene = linear(load_scene(os.path.join(ROOT, "scenes", "cantilever.py")))
-    return Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(prefix="bitwise-cache-"),
-               log=lambda *a: None)
+    run = Run(scene, os.path.join(ROOT, "scenes"), cache_dir=tempfile.mkdtemp(prefix="bitwise-cache-"),
+              log=lambda *a: None)
+    run.sim.serial_max_active = SERIAL_MAX_ACTIVE   # the CPU default (tests/conftest.py sets 0)
+    return run
 
 
 def tip_series(rows):
@@ -111,12 +115,12 @@ def test_serial_steps_repeat_the_parallel_ones_bitwise(cantilever):
     advance_serial); one parallel launch per step must give the same bits."""
     run = cantilever
     runs = []
-    for serial in (True, False):
-        run.sim.serial_steps = serial
+    for serial_max in (SERIAL_MAX_ACTIVE, 0):
+        run.sim.serial_max_active = serial_max
         run.reset()
         rows = run_rows(run, 8)
         runs.append((rows, run.snapshot().x.copy(), run.snapshot().v.copy()))
-    run.sim.serial_steps = True
+    run.sim.serial_max_active = SERIAL_MAX_ACTIVE
     (rows_a, x_a, v_a), (rows_b, x_b, v_b) = runs
     assert sum(r["steps"] for r in rows_a) > 1000 and sum(r["refinements"] for r in rows_a) > 0   # it switched
     assert rows_a == rows_b
