@@ -8,7 +8,8 @@ The parts, each in its own module:
   sim.forces      ElementForces: the force pass
   sim.switching   LevelSwitcher: paper 5's refine and coarsen marks
   sim.contact     GroundPlane: contact and boundary conditions
-``Simulator.step`` reads as the table of contents of one step.
+``Simulator._step`` reads as the table of contents of one step; ``advance_to`` takes the steps
+between switching passes, several a launch on the CPU when the active set is small.
 """
 import math
 import os
