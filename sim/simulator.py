@@ -25,6 +25,7 @@ from sim.elements import LinearTet, QuadraticTet
 from sim.forces import ElementForces
 from sim.model import Model
 from sim.state import State
+from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
 
 # Active tets up to which a CPU run takes its steps serially, several per launch: below it a
 # launch (~60 us) and a thread-pool hand-off per loop (~15 us) cost more than the second thread
@@ -44,7 +45,6 @@ def serial_max_active():
         return int(value)
     except ValueError:
         raise ValueError(f"${SERIAL_ENV}: a whole number of tets expected, got {value!r}") from None
-from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
 
 
 @dataclass(frozen=True)

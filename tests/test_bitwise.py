@@ -112,10 +112,11 @@ def test_reset_then_run_repeats_the_first_run_bitwise(cantilever):
 
 def test_serial_steps_repeat_the_parallel_ones_bitwise(cantilever):
     """A CPU run of a small active set takes several steps per serial launch (Simulator
-    advance_serial); one parallel launch per step must give the same bits."""
+    advance_serial); one parallel launch per step must give the same bits. The serial run is
+    serial throughout, whatever the active count reaches."""
     run = cantilever
     runs = []
-    for serial_max in (SERIAL_MAX_ACTIVE, 0):
+    for serial_max in (10 ** 9, 0):
         run.sim.serial_max_active = serial_max
         run.reset()
         rows = run_rows(run, 8)
