@@ -42,7 +42,10 @@ def parse_args(argv):
                    help="one CPU thread (runs repeat bitwise with any thread count; this also makes step "
                         "timings independent of the thread scheduler)")
     p.add_argument("--plot-precompute", type=int, metavar="TET", help="plot a tet's stress-strain curves and exit")
-    p.add_argument("--export-mesh", action="store_true", help="write the deformed surface per frame (PLY)")
+    p.add_argument("--export", metavar="KINDS",
+                   help="per-frame meshes of a headless run: vtu (the active volume mesh, a ParaView .pvd "
+                        "series), ply (the surface), or vtu,ply")
+    p.add_argument("--export-mesh", action="store_true", help="the same as --export ply")
     p.add_argument("--mesh", help="surface mesh file to use instead of a MeshFile scene's own")
     return p.parse_args(argv)
 
@@ -127,13 +130,30 @@ def progress(frame, frames, stats, width=30):
     sys.stderr.flush()
 
 
+def export_kinds(args):
+    """The --export kinds (with --export-mesh as ply); UserError on an unknown one."""
+    from sim.output import parse_export_kinds
+
+    kinds = ()
+    if args.export is not None:
+        try:
+            kinds = parse_export_kinds(args.export)
+        except ValueError as error:
+            raise UserError(f"--export: {error}") from None
+    if args.export_mesh and "ply" not in kinds:
+        kinds += ("ply",)
+    return kinds
+
+
 def run_headless(run, scene, args, out_dir):
-    from sim.output import StatsWriter, export_surface_ply, surface_frame
+    from sim.output import STATS_FILE, StatsWriter, clear_run_files, exporters, surface_frame
     from sim.render import FrameWriter, make_viewer
 
     viewer = make_viewer(args.renderer, scene.render, ground_height=scene.simulation.ground_height, headless=True)
+    clear_run_files(out_dir)
     frames = FrameWriter(out_dir, video=args.video and viewer.name != "null", fps=round(1 / scene.simulation.frame_time))
-    stats_writer = StatsWriter(os.path.join(out_dir, "stats.csv"))
+    stats_writer = StatsWriter(os.path.join(out_dir, STATS_FILE))
+    mesh_writers = exporters(export_kinds(args), out_dir)
     wall_start = time.perf_counter()
     frame_step_seconds, steps = [], 0
     video = None
@@ -141,6 +161,8 @@ def run_headless(run, scene, args, out_dir):
         image = viewer.render(surface_frame(run, scene.render.color_by))
         if image is not None:
             frames.write(image)
+        for writer in mesh_writers:   # frame 0: the rest shape, as the first PNG
+            writer.write(run)
         for _ in range(scene.simulation.frames):
             stats = run.advance_frame()
             run.check_health(stats)
@@ -150,8 +172,8 @@ def run_headless(run, scene, args, out_dir):
             image = viewer.render(surface_frame(run, scene.render.color_by))
             if image is not None:
                 frames.write(image)
-            if args.export_mesh:
-                export_surface_ply(run, os.path.join(out_dir, "mesh", f"surface_{stats.frame:05d}.ply"))
+            for writer in mesh_writers:
+                writer.write(run)
             progress(stats.frame, scene.simulation.frames, stats)
     finally:
         sys.stderr.write("\n")
@@ -186,6 +208,12 @@ def run_interactive(run, scene, max_frames=None):
     run_window(App(), scene.render, scene.simulation.ground_height, max_frames=max_frames)
 
 
+def default_out_dir(scene, args):
+    """out/<scene name>, or out/<mesh file name> for a --mesh run (runs of different meshes never share one)."""
+    name = os.path.splitext(os.path.basename(args.mesh))[0] if args.mesh else scene.name
+    return os.path.join("out", name)
+
+
 def has_display():
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
@@ -207,14 +235,18 @@ def main(argv=None):
         if args.info:
             print_info(scene, scene_dir)
             return 0
+        out_dir = args.out or default_out_dir(scene, args)
+        window = not (args.headless or not has_display())
+        if export_kinds(args) and window:   # checked before the set-up, which may take a while
+            raise UserError("--export: meshes are written by headless runs only; add --headless")
         init_taichi(args.arch, args.precision, args.deterministic)
         from sim.runner import Run
         if args.plot_precompute is not None:
-            return plot_precompute(scene, scene_dir, args.plot_precompute, args.out or os.path.join("out", scene.name))
+            return plot_precompute(scene, scene_dir, args.plot_precompute, out_dir)
         run = Run(scene, scene_dir)
-        headless = args.headless or not has_display()
+        headless = not window
         if headless:
-            run_headless(run, scene, args, args.out or os.path.join("out", scene.name))
+            run_headless(run, scene, args, out_dir)
         else:
             run_interactive(run, scene, max_frames=args.frames)
         return 0

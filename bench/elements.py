@@ -61,7 +61,7 @@ def static_tips(order, count, cells=None):
     from tests.fem_reference import static_displacement
     scene = scene_for(order, 0, count, cells)
     quadratic = order == "quadratic"
-    vertices, tets, _ = level0_mesh(scene.geometry)
+    vertices, tets, _, _ = level0_mesh(scene.geometry)
     tree = build_hierarchy(vertices, tets, count, quadratic=quadratic)
     X = tree.vertex_rest
     fixed = fixed_mask(scene, X)

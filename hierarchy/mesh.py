@@ -106,6 +106,41 @@ def load_surface(path):
     return mesh
 
 
+# Files meshio reads as volume meshes; their tetrahedra become level 0 directly.
+TET_MESH_SUFFIXES = (".msh", ".vtu", ".vtk", ".mesh")
+
+
+def is_tet_mesh_file(path):
+    import os
+
+    return os.path.splitext(str(path))[1].lower() in TET_MESH_SUFFIXES
+
+
+def load_tet_mesh(path):
+    """(vertices (N, 3), tets (T, 4)) of the tetrahedra in a volume mesh file meshio reads
+    (Gmsh .msh, VTK .vtu/.vtk, Medit .mesh). 10-node tetrahedra give their corners (the
+    hierarchy makes its own edge nodes); other cells (surface triangles, lines, points that
+    Gmsh files carry) and the vertices only they use are dropped."""
+    import os
+
+    import meshio
+
+    if not os.path.isfile(path):
+        raise MeshError(f"mesh file {path!r} does not exist")
+    try:
+        mesh = meshio.read(path)
+    except Exception as error:  # meshio raises many kinds; the user needs one line
+        raise MeshError(f"mesh file {path!r} could not be read: {' '.join(str(error).split())}") from None
+    blocks = [np.asarray(cells.data)[:, :4] for cells in mesh.cells if cells.type in ("tetra", "tetra10")]
+    if not blocks:
+        kinds = ", ".join(sorted({cells.type for cells in mesh.cells})) or "no cells"
+        raise MeshError(f"mesh file {path!r} holds no tetrahedra ({kinds}); surface meshes go through "
+                        f"an OBJ/STL/PLY file, which is voxelized")
+    tets = np.concatenate(blocks)
+    used, compact = np.unique(tets, return_inverse=True)
+    return np.asarray(mesh.points, dtype=np.float64)[used, :3], compact.reshape(tets.shape).astype(np.int64)
+
+
 def voxelized_mesh(surface, pitch, cube_split="kuhn", name="mesh"):
     """Fill a watertight trimesh with voxels of edge ``pitch`` (metres), 6 Kuhn tets each.
 

@@ -190,7 +190,28 @@ def validate_tet_mesh(vertices, tets, name="mesh"):
     _, counts = np.unique(face_keys(tets), return_counts=True)
     if counts.max() > 2:
         raise MeshError(f"{name}: a face is shared by {counts.max()} tetrahedra (overlapping or non-manifold mesh)")
+    folded = folded_face_pairs(vertices, tets)
+    if len(folded):
+        raise MeshError(f"{name}: tetrahedra {folded[0, 0]} and {folded[0, 1]} lie on the same side of their "
+                        f"shared face (an inverted or folded element); {len(folded)} such faces in all")
     return vertices, tets.astype(np.int32)
+
+
+def folded_face_pairs(vertices, tets):
+    """(K, 2) tets that share a face but lie on the same side of it: where a mesh folds over
+    itself, as an inverted element does (vertex order, the orientation, is not looked at)."""
+    faces = np.sort(tets[:, TET_FACES].reshape(-1, 3), axis=1)
+    keys = face_keys(tets).reshape(-1)
+    order = np.argsort(keys, kind="stable")
+    shared = np.flatnonzero(keys[order][1:] == keys[order][:-1])
+    first, second = order[shared], order[shared + 1]
+    a, b, c = (vertices[faces[first, k]] for k in range(3))
+    normal = np.cross(b - a, c - a)
+    opposite = tets.reshape(-1)   # face i of a tet is opposite its vertex i
+    side_first = np.einsum("ij,ij->i", normal, vertices[opposite[first]] - a)
+    side_second = np.einsum("ij,ij->i", normal, vertices[opposite[second]] - a)
+    same_side = np.sign(side_first) == np.sign(side_second)
+    return np.stack([first[same_side] // 4, second[same_side] // 4], axis=1)
 
 
 def face_keys(tets):

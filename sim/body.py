@@ -8,38 +8,42 @@ from dataclasses import dataclass
 import numpy as np
 
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
-from hierarchy.mesh import MeshError, box_mesh, load_surface, voxelized_mesh
+from hierarchy.mesh import MeshError, box_mesh, is_tet_mesh_file, load_surface, load_tet_mesh, voxelized_mesh
 from hierarchy.tree import build_hierarchy, estimate_tet_count
 from sim.scene import Box, MeshFile, Regions, SceneError, Sphere, TetMesh
 
 
 def level0_mesh(geometry, scene_dir="."):
-    """(vertices, tets, surface or None) of the scene's level-0 mesh."""
+    """(vertices, tets, surface or None, name for messages) of the scene's level-0 mesh."""
     if isinstance(geometry, Box):
         vertices, tets = box_mesh(geometry.cells, geometry.size, geometry.cube_split, geometry.origin)
-        return vertices, tets, None
+        return vertices, tets, None, "Box"
     if isinstance(geometry, Sphere):
         import trimesh
         surface = trimesh.creation.icosphere(geometry.subdivisions, radius=geometry.radius)
         surface.apply_translation(geometry.center)
-        return voxelized_mesh(surface, geometry.pitch, name="Sphere")
+        return (*voxelized_mesh(surface, geometry.pitch, name="Sphere"), "Sphere")
     if isinstance(geometry, MeshFile):
         path = geometry.path if os.path.isabs(geometry.path) else os.path.join(scene_dir, geometry.path)
+        name = f"MeshFile.path {path!r}"
         try:
+            if is_tet_mesh_file(path):
+                vertices, tets = load_tet_mesh(path)
+                return vertices * geometry.scale + np.asarray(geometry.offset, dtype=np.float64), tets, None, name
             surface = load_surface(path)
         except MeshError as error:  # the file is the scene's field: say which
             raise SceneError(f"MeshFile.path: {error}") from None
         surface.apply_scale(geometry.scale)
         surface.apply_translation(geometry.offset)
-        return voxelized_mesh(surface, geometry.pitch, name=f"MeshFile.path {path!r}")
+        return (*voxelized_mesh(surface, geometry.pitch, name=name), name)
     if isinstance(geometry, TetMesh):
-        return geometry.vertices, geometry.tets, None
+        return geometry.vertices, geometry.tets, None, f"TetMesh from {geometry.source!r}" if geometry.source else "TetMesh"
     raise SceneError(f"Scene.geometry: unsupported type {type(geometry).__name__}")
 
 
 def build_tree(scene, scene_dir="."):
     """The hierarchy of the scene's body, refusing sizes that would not fit in memory."""
-    vertices, tets, surface = level0_mesh(scene.geometry, scene_dir)
+    vertices, tets, surface, name = level0_mesh(scene.geometry, scene_dir)
     element = scene.levels.element
     need = estimate_memory(len(tets), scene.levels.count, element)
     if need > MEMORY_LIMIT_BYTES:
@@ -48,7 +52,7 @@ def build_tree(scene, scene_dir="."):
             f"{estimate_tet_count(len(tets), scene.levels.count):,} tets, about {need / 2 ** 30:.1f} GiB "
             f"(limit {MEMORY_LIMIT_BYTES / 2 ** 30:.0f} GiB); use fewer levels or a coarser level 0")
     try:
-        return build_hierarchy(vertices, tets, scene.levels.count, surface, name=type(scene.geometry).__name__,
+        return build_hierarchy(vertices, tets, scene.levels.count, surface, name=name,
                                quadratic=element == "quadratic")
     except MeshError as error:
         raise SceneError(f"Scene.geometry: {error}") from None

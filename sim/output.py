@@ -1,10 +1,29 @@
-"""What leaves a run: per-frame stats rows, surface frames for viewers, exported meshes."""
+"""What leaves a run: per-frame stats rows, surface frames for viewers, exported meshes.
+
+A headless run owns these files in its output folder (``clear_run_files`` removes a previous
+run's before it starts, so two simulations never mix): frame_*.png and the video (FrameWriter),
+stats.csv, mesh/surface_*.ply (``--export ply``), volume/volume_*.vtu and <folder>.pvd
+(``--export vtu``). Every file is written under a temporary name and renamed into place, so
+an interrupted run leaves complete files only.
+"""
 import csv
 import os
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
 
 import numpy as np
 
+from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients
 from sim.render import SurfaceFrame, color_by_level, color_by_material, color_by_scalar
+from sim.render.writer import interrupts_deferred
+
+EXPORT_KINDS = ("vtu", "ply")
+STATS_FILE = "stats.csv"
+SURFACE_FOLDER, VOLUME_FOLDER = "mesh", "volume"
+_TEMP_PREFIX = ".partial-"
+# VTK's 10-node tetrahedron numbers its edge nodes 01, 12, 02, 03, 13, 23 (after the corners);
+# the hierarchy's are 01, 02, 03, 12, 13, 23 (hierarchy.refine.TET_EDGES).
+VTK_QUADRATIC_TET_ORDER = np.array([0, 1, 2, 3, 4, 7, 5, 6, 8, 9])
 
 
 def surface_frame(run, color_by):
@@ -39,14 +58,145 @@ class StatsWriter:
         self.handle.close()
 
 
+def clear_run_files(out_dir):
+    """Remove what a previous run wrote into ``out_dir`` besides frames and video (FrameWriter
+    clears those): stats.csv, surface PLYs, volume VTUs, the PVD collection, temp files."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return
+    owned = [out_dir / STATS_FILE, out_dir / f"{out_dir.resolve().name}.pvd"]
+    owned += list((out_dir / SURFACE_FOLDER).glob("surface_*.ply")) + list((out_dir / SURFACE_FOLDER).glob(f"{_TEMP_PREFIX}*"))
+    owned += list((out_dir / VOLUME_FOLDER).glob("volume_*.vtu")) + list((out_dir / VOLUME_FOLDER).glob(f"{_TEMP_PREFIX}*"))
+    owned += list(out_dir.glob(f"{_TEMP_PREFIX}*.pvd"))
+    for path in owned:
+        if path.is_file():
+            path.unlink()
+
+
+def parse_export_kinds(text):
+    """'vtu', 'ply' or 'vtu,ply' -> a tuple of kinds; ValueError naming the bad one."""
+    kinds = tuple(k.strip().lower() for k in text.split(",") if k.strip())
+    unknown = [k for k in kinds if k not in EXPORT_KINDS]
+    if unknown or not kinds:
+        raise ValueError(f"expected {', '.join(EXPORT_KINDS)} or both separated by a comma, got {text!r}")
+    return kinds
+
+
+def _write_atomically(path, write):
+    """``write(temp_path)`` then rename onto ``path``; an interrupt never leaves a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(_TEMP_PREFIX + path.name)
+    with interrupts_deferred():
+        try:
+            write(temp)
+            os.replace(temp, path)
+        except BaseException:
+            temp.unlink(missing_ok=True)
+            raise
+
+
 def export_surface_ply(run, path):
     """Deformed surface as PLY (for Blender and similar), written atomically."""
     import trimesh
 
     positions, triangles, _ = run.surface()
     mesh = trimesh.Trimesh(positions, triangles, process=True)  # merge per-face duplicates
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as handle:
-        handle.write(mesh.export(file_type="ply"))
-    os.replace(tmp, path)
+    _write_atomically(path, lambda temp: Path(temp).write_bytes(mesh.export(file_type="ply")))
+
+
+class SurfaceSeries:
+    """``--export ply``: mesh/surface_<frame>.ply, frame 0 (the rest shape) included."""
+
+    def __init__(self, out_dir):
+        self.folder = Path(out_dir) / SURFACE_FOLDER
+
+    def write(self, run):
+        export_surface_ply(run, self.folder / f"surface_{run.frame:05d}.ply")
+
+
+def von_mises(sigma):
+    """(...,) von Mises equivalent of symmetric stresses (..., 3, 3), Pa."""
+    deviator = sigma - np.trace(sigma, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) / 3.0
+    return np.sqrt(1.5 * np.einsum("...ij,...ij->...", deviator, deviator))
+
+
+def centre_strain_and_stress(run, x, tets):
+    """Green strain E (A, 3, 3) and Cauchy stress (A, 3, 3), Pa, at the centre of the tets
+    ``tets`` (indices into the tree) for positions x (N, 3): F from the element's own shape
+    functions (linear, or quadratic at barycentric 1/4), elastic StVK stress S = C e(E), the
+    tet's own (for coarse tets, precomputed) C, sigma = F S F^T / det F."""
+    tree = run.tree
+    Dm_inv = tree.tet_Dm_inv[tets]
+    if tree.quadratic:
+        gradients, nodes = quadratic_shape_gradients(Dm_inv, np.full(4, 0.25)), tree.tet_nodes[tets]
+    else:
+        gradients, nodes = barycentric_gradients(Dm_inv), tree.tet_vertices[tets]
+    F = np.einsum("ani,anj->aij", x[nodes].astype(np.float64), gradients)
+    E = 0.5 * (np.einsum("aki,akj->aij", F, F) - np.eye(3))
+    e = np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 2, 2], 2 * E[:, 1, 2], 2 * E[:, 0, 2], 2 * E[:, 0, 1]], axis=1)
+    s = np.einsum("aij,aj->ai", run.precompute.tet_C[tets], e)
+    S = np.stack([np.stack([s[:, 0], s[:, 5], s[:, 4]], 1), np.stack([s[:, 5], s[:, 1], s[:, 3]], 1),
+                  np.stack([s[:, 4], s[:, 3], s[:, 2]], 1)], axis=1)
+    J = np.linalg.det(F)
+    sigma = np.einsum("aij,ajk,alk->ail", F, S, F) / np.where(np.abs(J) > 1e-12, J, 1e-12)[:, None, None]
+    return E, sigma
+
+
+def volume_mesh(run):
+    """The active volume mesh as a meshio.Mesh: tetra (linear) or tetra10 (quadratic, VTK's node
+    order), point data displacement and velocity (m, m/s), cell data level, material, Green
+    strain (xx, yy, zz, xy, yz, xz: VTK's symmetric-tensor order, tensor shears) and von Mises
+    stress (Pa) at each element's centre."""
+    import meshio
+
+    tree, snap = run.tree, run.snapshot()
+    active = np.flatnonzero(snap.tet_active)
+    nodes = tree.tet_nodes[active][:, VTK_QUADRATIC_TET_ORDER] if tree.quadratic else tree.tet_vertices[active]
+    used, local = np.unique(nodes, return_inverse=True)
+    E, sigma = centre_strain_and_stress(run, snap.x, active)
+    strain = np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 2, 2], E[:, 0, 1], E[:, 1, 2], E[:, 0, 2]], axis=1)
+    cell_type = "tetra10" if tree.quadratic else "tetra"
+    return meshio.Mesh(
+        snap.x[used].astype(np.float64), [(cell_type, local.reshape(nodes.shape).astype(np.int64))],
+        point_data={"displacement": (snap.x[used] - tree.vertex_rest[used]).astype(np.float64),
+                    "velocity": snap.v[used].astype(np.float64)},
+        cell_data={"level": [tree.tet_level[active].astype(np.int32)],
+                   "material": [run.tet_material[active].astype(np.int32)],
+                   "green_strain": [strain], "von_mises_stress": [von_mises(sigma)]})
+
+
+class VolumeSeries:
+    """``--export vtu``: volume/volume_<frame>.vtu per frame (frame 0 included) and the ParaView
+    collection <folder>.pvd listing them with their simulated times, rewritten after each frame
+    so that it always lists complete files only."""
+
+    def __init__(self, out_dir):
+        self.out_dir = Path(out_dir)
+        self.pvd_path = self.out_dir / f"{self.out_dir.resolve().name}.pvd"
+        self.entries = []   # (time s, path relative to the PVD)
+
+    def write(self, run):
+        relative = f"{VOLUME_FOLDER}/volume_{run.frame:05d}.vtu"
+        mesh = volume_mesh(run)
+        _write_atomically(self.out_dir / relative, lambda temp: mesh.write(temp, file_format="vtu"))
+        self.entries.append((run.time, relative))
+        _write_atomically(self.pvd_path, self._write_pvd)
+
+    def _write_pvd(self, path):
+        root = ElementTree.Element("VTKFile", type="Collection", version="0.1")
+        collection = ElementTree.SubElement(root, "Collection")
+        for time, relative in self.entries:
+            ElementTree.SubElement(collection, "DataSet", timestep=repr(float(time)), part="0", file=relative)
+        ElementTree.ElementTree(root).write(path, xml_declaration=True, encoding="utf-8")
+
+
+def read_pvd(path):
+    """[(time s, absolute path)] of a PVD collection (tests and tools)."""
+    folder = Path(path).parent
+    return [(float(d.get("timestep")), folder / d.get("file")) for d in ElementTree.parse(path).iter("DataSet")]
+
+
+def exporters(kinds, out_dir):
+    """The per-frame writers of ``kinds`` (from parse_export_kinds)."""
+    return [{"vtu": VolumeSeries, "ply": SurfaceSeries}[kind](out_dir) for kind in kinds]

@@ -85,9 +85,10 @@ class Sphere:
 
 @dataclass(frozen=True)
 class MeshFile:
-    """A watertight surface mesh file (OBJ/STL/PLY/GLB, read by trimesh), voxelized.
+    """A mesh file: a watertight surface (OBJ/STL/PLY/GLB, read by trimesh), voxelized; or a
+    tetrahedral mesh (Gmsh .msh, .vtu, .vtk, Medit .mesh, read by meshio) used as level 0.
 
-    path: relative to the scene file or absolute; pitch: voxel edge, m;
+    path: relative to the scene file or absolute; pitch: voxel edge of a surface, m;
     scale: factor applied to the file's coordinates; offset: translation after scaling, m.
     """
     path: str = ""
@@ -103,13 +104,37 @@ class MeshFile:
 
 @dataclass(frozen=True)
 class TetMesh:
-    """Any tetrahedral mesh given as arrays: vertices (N, 3) in m, tets (T, 4) vertex indices."""
+    """Any tetrahedral mesh given as arrays: vertices (N, 3) in m, tets (T, 4) vertex indices.
+    source: the file they came from (``TetMesh.from_file``), named in error messages."""
     vertices: np.ndarray = None
     tets: np.ndarray = None
+    source: str = ""
 
     def __post_init__(self):  # shapes only; hierarchy.tree.validate_tet_mesh checks the rest when it is built
         _require(lambda: np.ndim(self.vertices) == 2 and np.ndim(self.tets) == 2, "TetMesh",
                  "vertices (N, 3) and tets (T, 4) arrays expected")
+
+    @classmethod
+    def from_file(cls, path, scale=1.0, offset=(0.0, 0.0, 0.0)):
+        """The tetrahedra of a volume mesh file (Gmsh .msh, .vtu, .vtk, Medit .mesh; read by meshio).
+
+        path: absolute, or relative to the file that calls this (the scene file);
+        coordinates are multiplied by scale, then offset (m) is added.
+        """
+        import os
+
+        from hierarchy.mesh import MeshError, load_tet_mesh
+
+        if not os.path.isabs(path):
+            caller = inspect.stack()[1].filename
+            path = os.path.join(os.path.dirname(os.path.abspath(caller)), path)
+        _require(lambda: scale > 0 and np.isfinite(scale), "TetMesh.from_file scale", f"must be positive, got {scale}")
+        _require(lambda: _finite_vector(offset), "TetMesh.from_file offset", f"three finite coordinates (m) expected, got {offset}")
+        try:
+            vertices, tets = load_tet_mesh(path)
+        except MeshError as error:
+            raise SceneError(f"TetMesh.from_file: {error}") from None
+        return cls(vertices * scale + np.asarray(offset, dtype=np.float64), tets, source=path)
 
 
 # ---------------------------------------------------------------- materials
