@@ -46,24 +46,36 @@ def parse_args(argv):
                    help="per-frame meshes of a headless run: vtu (the active volume mesh, a ParaView .pvd "
                         "series), ply (the surface), or vtu,ply")
     p.add_argument("--export-mesh", action="store_true", help="the same as --export ply")
-    p.add_argument("--mesh", help="surface mesh file to use instead of a MeshFile scene's own")
+    p.add_argument("--mesh", help="mesh file to use instead of a MeshFile scene's own: a surface (OBJ, STL, PLY, "
+                                  "GLB; voxelized) or tetrahedra (.msh, .vtu, .vtk, .mesh; level 0 as they are)")
+    p.add_argument("--mesh-scale", type=float, metavar="S",
+                   help="multiply the mesh file's coordinates by S (0.001 for a file in millimetres)")
+    p.add_argument("--pitch", type=float, metavar="M", help="voxel edge (m) of a surface mesh file")
     return p.parse_args(argv)
 
 
 # ------------------------------------------------------------------ scenes
 def list_scenes():
-    for path in scene_files():
-        print(f"{os.path.relpath(path, ROOT):32s} {scene_summary(path)}")
+    names = [os.path.relpath(path, ROOT) for path in scene_files()]
+    width = max(map(len, names), default=0)
+    for name, path in zip(names, scene_files()):
+        print(f"{name:{width}s}  {scene_summary(path)}")
 
 
 def apply_overrides(scene, args):
     from sim.scene import MeshFile, SceneError
 
     levels, simulation, render = scene.levels, scene.simulation, scene.render
-    if args.mesh:
+    mesh_changes = {k: v for k, v in dict(path=args.mesh and os.path.abspath(args.mesh), scale=args.mesh_scale,
+                                          pitch=args.pitch).items() if v is not None}
+    if mesh_changes:
         if not isinstance(scene.geometry, MeshFile):
-            raise UserError(f"--mesh: scene {scene.name!r} is not built from a mesh file (try scenes/mesh_drop.py)")
-        scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, path=os.path.abspath(args.mesh)))
+            flags = ", ".join(f"--{k.replace('path', 'mesh').replace('scale', 'mesh-scale')}" for k in mesh_changes)
+            raise UserError(f"{flags}: scene {scene.name!r} is not built from a mesh file (try scenes/mesh_drop.py)")
+        try:
+            scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, **mesh_changes))
+        except SceneError as error:
+            raise UserError(f"command line: {error}") from None
     mode = args.mode
     if args.level is not None:   # the uniform level: it implies uniform mode, and contradicts adaptive
         if mode == "adaptive":
@@ -112,9 +124,8 @@ def print_info(scene, scene_dir):
               f"{row['min_volume']:>11.3e}")
     print(f"time step: dt_safety {scene.simulation.dt_safety:g} x the stable dt of the finest active level"
           if scene.simulation.dt is None else f"time step: fixed {scene.simulation.dt:.3g} s")
-    state = "cache hit" if pre.cache_hit else "computed"
-    print(f"precompute: {pre.seconds:.2f} s ({state}, {pre.distinct_problems} distinct sub-problems); "
-          f"set-up total {time.perf_counter() - start:.2f} s")
+    # the precompute printed its own line (time, cache hit or not) as it ran
+    print(f"set-up total {time.perf_counter() - start:.2f} s")
 
 
 # ------------------------------------------------------------------ running

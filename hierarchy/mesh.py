@@ -89,8 +89,10 @@ def orient_positive(vertices, tets):
     return tets
 
 
-def load_surface(path):
-    """A watertight triangle mesh from a file trimesh reads (OBJ, STL, PLY, GLB, ...)."""
+def load_surface(path, log=print):
+    """A triangle mesh from a file trimesh reads (OBJ, STL, PLY, GLB, ...), its winding made
+    consistent and its normals outward (exported meshes often have them inverted, which would
+    make every voxel test 'outside'); the repair is logged."""
     import os
 
     import trimesh
@@ -103,6 +105,9 @@ def load_surface(path):
         raise MeshError(f"mesh file {path!r} could not be read: {error}") from None
     if len(mesh.faces) == 0:
         raise MeshError(f"mesh file {path!r} holds no triangles")
+    if mesh.is_watertight and not (mesh.is_winding_consistent and mesh.volume > 0):
+        trimesh.repair.fix_normals(mesh)   # consistent winding, then outward (positive volume)
+        log(f"note: {os.path.basename(path)}: triangle winding repaired (normals were inconsistent or inward)")
     return mesh
 
 
@@ -152,7 +157,11 @@ def voxelized_mesh(surface, pitch, cube_split="kuhn", name="mesh"):
         raise MeshError(f"{name}: voxel pitch must be positive, got {pitch}")
     extent = float(np.max(surface.extents))
     if extent / pitch > 200:
-        raise MeshError(f"{name}: pitch {pitch} m gives {extent / pitch:.0f} voxels across; use a larger pitch")
+        raise MeshError(f"{name}: pitch {pitch} m gives {extent / pitch:.0f} voxels across a body "
+                        f"{extent:.3g} m wide; " + _size_hint(extent, "use a larger pitch (MeshFile.pitch, --pitch)"))
+    if pitch > extent:
+        raise MeshError(f"{name}: pitch {pitch} m is larger than the body, {extent:.3g} m wide; "
+                        + _size_hint(extent, "use a smaller pitch (MeshFile.pitch, --pitch)"))
     grid = surface.voxelized(pitch).fill()
     filled = np.asarray(grid.sparse_indices)
     # trimesh keeps every voxel the surface touches, which overestimates the
@@ -160,11 +169,26 @@ def voxelized_mesh(surface, pitch, cube_split="kuhn", name="mesh"):
     inside = winding_number(grid.indices_to_points(filled), surface.vertices, surface.faces) > 0.5
     filled = filled[inside]
     if len(filled) == 0:
-        raise MeshError(f"{name}: pitch {pitch} m is larger than the mesh; no voxel is filled")
+        raise MeshError(f"{name}: no voxel centre of pitch {pitch} m lies inside a body {extent:.3g} m wide; "
+                        + _size_hint(extent, "use a smaller pitch (MeshFile.pitch, --pitch)"))
     # Voxel (i, j, k) is centred on indices_to_points; its corner (0, 0, 0) is half a pitch below.
     origin = grid.indices_to_points(np.zeros((1, 3)))[0] - 0.5 * pitch
     vertices, tets = cubes_mesh(filled, pitch, origin, cube_split)
     return vertices, tets, (np.asarray(surface.vertices, dtype=np.float64), np.asarray(surface.faces))
+
+
+# Bodies outside these sizes are most likely a file in other units (millimetres, or kilometres).
+LIKELY_METRES = (1e-3, 10.0)
+
+
+def _size_hint(extent, otherwise):
+    """What to change about a voxelized body of ``extent`` metres: its units when they look wrong."""
+    if extent > LIKELY_METRES[1]:
+        return (f"a body this large is most likely in millimetres or centimetres: scale it "
+                f"(MeshFile.scale, --mesh-scale 0.001 for millimetres)")
+    if extent < LIKELY_METRES[0]:
+        return f"a body this small is most likely in other units: scale it (MeshFile.scale, --mesh-scale 1000)"
+    return otherwise
 
 
 def winding_number(points, vertices, faces):

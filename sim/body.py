@@ -13,7 +13,7 @@ from hierarchy.tree import build_hierarchy, estimate_tet_count
 from sim.scene import Box, MeshFile, Regions, SceneError, Sphere, TetMesh
 
 
-def level0_mesh(geometry, scene_dir="."):
+def level0_mesh(geometry, scene_dir=".", log=print):
     """(vertices, tets, surface or None, name for messages) of the scene's level-0 mesh."""
     if isinstance(geometry, Box):
         vertices, tets = box_mesh(geometry.cells, geometry.size, geometry.cube_split, geometry.origin)
@@ -30,7 +30,7 @@ def level0_mesh(geometry, scene_dir="."):
             if is_tet_mesh_file(path):
                 vertices, tets = load_tet_mesh(path)
                 return vertices * geometry.scale + np.asarray(geometry.offset, dtype=np.float64), tets, None, name
-            surface = load_surface(path)
+            surface = load_surface(path, log)
         except MeshError as error:  # the file is the scene's field: say which
             raise SceneError(f"MeshFile.path: {error}") from None
         surface.apply_scale(geometry.scale)
@@ -41,9 +41,9 @@ def level0_mesh(geometry, scene_dir="."):
     raise SceneError(f"Scene.geometry: unsupported type {type(geometry).__name__}")
 
 
-def build_tree(scene, scene_dir="."):
+def build_tree(scene, scene_dir=".", log=print):
     """The hierarchy of the scene's body, refusing sizes that would not fit in memory."""
-    vertices, tets, surface, name = level0_mesh(scene.geometry, scene_dir)
+    vertices, tets, surface, name = level0_mesh(scene.geometry, scene_dir, log)
     element = scene.levels.element
     need = estimate_memory(len(tets), scene.levels.count, element)
     if need > MEMORY_LIMIT_BYTES:

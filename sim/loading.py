@@ -14,6 +14,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENES_DIR = os.path.join(ROOT, "scenes")
 
 
+# What --mesh reads (trimesh's surfaces, meshio's volume meshes): given as a scene, a mistake.
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off", ".msh", ".vtu", ".vtk", ".mesh")
+
+
 class UserError(Exception):
     """A mistake in a scene or on the command line: printed as one line, exit status 2."""
 
@@ -65,6 +69,9 @@ def load_scene(path):
 
     if not os.path.isfile(path):
         raise UserError(f"{path}: no such scene file (try: python main.py --list)")
+    if os.path.splitext(path)[1].lower() in MESH_SUFFIXES:
+        raise UserError(f"{path}: this is a mesh, not a scene; use --mesh: "
+                        f"python main.py scenes/mesh_drop.py --mesh {path}")
     for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project and scenes/_root
         if folder not in sys.path:
             sys.path.insert(0, folder)

@@ -78,7 +78,7 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     cache_dir: the precompute cache folder; DEFAULT_CACHE: default_cache_dir(); None: no cache.
     The cheap checks of the scene (fixed set, materials) run before the precompute.
     """
-    tree = build_tree(scene, scene_dir)
+    tree = build_tree(scene, scene_dir, log)
     materials = body_materials(scene, tree)
     fixed_mask(scene, tree.vertex_rest)
     if cache_dir == DEFAULT_CACHE:

@@ -182,6 +182,7 @@ def test_hierarchy_size_is_refused_before_allocating(monkeypatch):
 # ------------------------------------------------------------------ command-line mistakes
 CANTILEVER = os.path.join(ROOT, "scenes", "cantilever.py")
 MESH_DROP = os.path.join(ROOT, "scenes", "mesh_drop.py")
+TORUS = os.path.join(ROOT, "scenes", "assets", "torus.obj")
 
 
 @pytest.mark.parametrize("argv, expected", [
@@ -192,8 +193,13 @@ MESH_DROP = os.path.join(ROOT, "scenes", "mesh_drop.py")
     ([MESH_DROP, "--mesh", "no_such_mesh.obj"], ["MeshFile.path", "no_such_mesh.obj", "does not exist"]),
     ([CANTILEVER, "--mode", "adaptive", "--level", "1"], ["--level", "uniform run", "--mode adaptive"]),
     ([CANTILEVER, "--start-level", "2", "--max-level", "1"], ["Levels.start_level", "above max_level 1"]),
+    ([TORUS], ["torus.obj", "this is a mesh, not a scene", "--mesh"]),
+    ([CANTILEVER, "--pitch", "0.1"], ["--pitch", "not built from a mesh file"]),
+    ([MESH_DROP, "--pitch", "-0.1"], ["command line", "MeshFile.pitch", "must be positive"]),
+    ([CANTILEVER, "--export", "vtu,obj"], ["--export", "vtu, ply", "'vtu,obj'"]),
 ], ids=["no_scene_file", "level_out_of_range", "bad_resolution", "mesh_for_a_box", "mesh_missing",
-        "level_with_adaptive", "start_above_max"])
+        "level_with_adaptive", "start_above_max", "mesh_as_scene", "pitch_for_a_box", "negative_pitch",
+        "unknown_export"])
 def test_command_line_mistakes(tmp_cwd, capsys, argv, expected):
     status, err = run_main(argv + ["--headless", "--renderer", "null", "--no-video"], capsys)
     assert status == main.EXIT_BAD_INPUT, err
@@ -206,3 +212,34 @@ def test_level_alone_means_a_uniform_run():
     """--level without --mode used to be ignored silently (adaptive ran anyway)."""
     scene = main.apply_overrides(main.load_scene(CANTILEVER), main.parse_args([CANTILEVER, "--level", "1"]))
     assert scene.levels.mode == "uniform" and scene.levels.uniform_level == 1
+
+
+def test_real_world_surface_meshes(tmp_cwd, capsys):
+    """Inverted normals are repaired (the same voxels as the right way round, and a note says
+    so); a file tens of metres across, a likely millimetre file, is told about --mesh-scale,
+    and runs with it; --pitch sets the voxel edge."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(2, radius=0.2)
+    sphere.export(tmp_cwd / "sphere.obj")
+    inverted = sphere.copy()
+    inverted.invert()
+    inverted.export(tmp_cwd / "inverted.obj")
+    (sphere.copy().apply_scale(100.0)).export(tmp_cwd / "sphere_mm.obj")   # 0.2 m written as 20 "m"
+
+    right = main.apply_overrides(main.load_scene(MESH_DROP), main.parse_args(
+        [MESH_DROP, "--pitch", "0.05", "--mesh", str(tmp_cwd / "sphere.obj")]))
+    wrong = main.apply_overrides(main.load_scene(MESH_DROP), main.parse_args(
+        [MESH_DROP, "--pitch", "0.05", "--mesh", str(tmp_cwd / "inverted.obj")]))
+    assert right.geometry.pitch == 0.05
+    notes = []
+    tets_right = sim.body.build_tree(right, log=notes.append).level_tet_count[0]
+    assert notes == []
+    tets_wrong = sim.body.build_tree(wrong, log=notes.append).level_tet_count[0]
+    assert tets_wrong == tets_right > 0 and len(notes) == 1 and "winding repaired" in notes[0], notes
+
+    status, err = run_main([MESH_DROP, "--info", "--mesh", tmp_cwd / "sphere_mm.obj"], capsys)
+    assert status == main.EXIT_BAD_INPUT and "--mesh-scale 0.001" in err and "sphere_mm.obj" in err, err
+    scaled = main.apply_overrides(main.load_scene(MESH_DROP), main.parse_args(
+        [MESH_DROP, "--pitch", "0.05", "--mesh", str(tmp_cwd / "sphere_mm.obj"), "--mesh-scale", "0.01"]))
+    assert sim.body.build_tree(scaled, log=notes.append).level_tet_count[0] == tets_right

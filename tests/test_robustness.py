@@ -558,10 +558,10 @@ def test_sigint_while_writing_the_precompute_cache_leaves_no_partial_file(tmp_pa
     assert "interrupted" in err and "Traceback" not in err, err
     assert os.listdir(cache) == [], f"left in the cache after the interrupt: {os.listdir(cache)}"
 
-    assert "(computed," in run_info(wrapper, scene, cache)
+    assert re.search(r"precompute: \d+ distinct sub-problems in", run_info(wrapper, scene, cache))   # computed
     entries = os.listdir(cache)
     assert len(entries) == 1 and re.fullmatch(r"precompute_[0-9a-f]+\.npz", entries[0]), entries
-    assert "(cache hit," in run_info(wrapper, scene, cache)
+    assert "precompute: loaded from cache" in run_info(wrapper, scene, cache)
 
 
 def test_keyboard_interrupt_inside_the_precompute_leaves_the_cache_clean(tmp_path, monkeypatch):
