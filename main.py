@@ -30,6 +30,10 @@ def parse_args(argv):
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="assemble a video")
     p.add_argument("--color", choices=["level", "strain", "material"], help="surface colouring")
     p.add_argument("--res", help="resolution WxH, e.g. 960x540")
+    p.add_argument("--edges", action=argparse.BooleanOptionalAction, default=None,
+                   help="draw the element edges (level changes show as mesh density; the window's e key)")
+    p.add_argument("--legend", action=argparse.BooleanOptionalAction, default=None,
+                   help="draw what the colours mean (default on)")
     p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "metal"], default="cpu", help="Taichi backend")
     p.add_argument("--renderer", choices=["auto", "ggui", "software", "null"], default="auto")
     p.add_argument("--mode", choices=["adaptive", "uniform"], help="level switching or one uniform level")
@@ -90,6 +94,8 @@ def apply_overrides(scene, args):
             simulation = dataclasses.replace(simulation, frames=args.frames)
         if args.color:
             render = dataclasses.replace(render, color_by=args.color)
+        render = dataclasses.replace(render, **{k: v for k, v in dict(edges=args.edges, legend=args.legend).items()
+                                                if v is not None})
         if args.res:
             try:
                 width, height = (int(v) for v in args.res.lower().split("x"))
@@ -213,8 +219,8 @@ def run_interactive(run, scene, max_frames=None):
         def reset(self):
             run.reset()
 
-        def surface_frame(self, color_by):
-            return surface_frame(run, color_by)
+        def surface_frame(self, color_by, edges):
+            return surface_frame(run, color_by, edges)
 
     run_window(App(), scene.render, scene.simulation.ground_height, max_frames=max_frames)
 

@@ -16,7 +16,7 @@ SCENE = Scene(
     material=FIBRE,
     simulation=Simulation(frames=60, fixed=lambda X: X[:, 0] <= 1e-9),
     levels=Levels(count=3),
-    render=Render(camera_position=(0.4, 0.2, 1.6), camera_lookat=(0.38, -0.05, 0.125), wall_x=0.0),
+    render=Render(camera_position=(0.95, 0.6, 1.45), camera_lookat=(0.42, 0.04, 0.125), wall_x=0.0),
     probes={"tip": lambda X: X[:, 0] >= 0.75 - 1e-9},
 )
 

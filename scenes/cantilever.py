@@ -18,7 +18,7 @@ SCENE = Scene(
         ground_height=-0.6,                       # a floor far below, for the picture
     ),
     levels=Levels(count=3, linear_tol=0.05),
-    render=Render(camera_position=(0.6, 0.35, 1.7), camera_lookat=(0.5, -0.05, 0.125), wall_x=0.0),
+    render=Render(camera_position=(1.1, 0.75, 1.55), camera_lookat=(0.5, 0.0, 0.125), wall_x=0.0),
     probes={"tip": lambda X: X[:, 0] >= LENGTH - 1e-9},   # the free end face
 )
 

@@ -19,7 +19,7 @@ SCENE = Scene(
     material=regions([SOFT, STIFF], lambda X: (X[:, 0] < INTERFACE_X).astype(int)),
     simulation=Simulation(frames=60, fixed=lambda X: X[:, 0] <= 1e-9),
     levels=Levels(count=3),
-    render=Render(camera_position=(0.55, 0.2, 1.9), camera_lookat=(0.5, -0.1, 0.125), wall_x=0.0,
+    render=Render(camera_position=(1.15, 0.7, 1.75), camera_lookat=(0.52, 0.0, 0.125), wall_x=0.0,
                   color_by="material"),
     probes={"tip": lambda X: X[:, 0] >= LENGTH - 1e-9},
 )

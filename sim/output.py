@@ -15,6 +15,7 @@ import numpy as np
 
 from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients
 from sim.render import SurfaceFrame, color_by_level, color_by_material, color_by_scalar
+from sim.render.legend import level_legend, material_legend, strain_legend
 from sim.render.writer import interrupts_deferred
 
 EXPORT_KINDS = ("vtu", "ply")
@@ -26,17 +27,33 @@ _TEMP_PREFIX = ".partial-"
 VTK_QUADRATIC_TET_ORDER = np.array([0, 1, 2, 3, 4, 7, 5, 6, 8, 9])
 
 
-def surface_frame(run, color_by):
-    """The run's visible surface as a SurfaceFrame coloured by level, strain or material."""
-    positions, triangles, tet = run.surface()
+def surface_frame(run, color_by, edges=None, legend=None):
+    """The run's visible surface as a SurfaceFrame coloured by level, strain or material.
+
+    edges: draw the element edges (then the tets' own surface is shown, also for a body whose
+    embedded surface is drawn otherwise); legend: say what the colours mean. None: the scene's
+    Render.edges and Render.legend.
+    """
+    render = run.scene.render
+    edges = render.edges if edges is None else edges
+    legend = render.legend if legend is None else legend
+    positions, triangles, tet = run.surface(embedded=not edges)
+    key = None
     if color_by == "level":
         colors = color_by_level(run.tree.tet_level[tet], run.tree.level_count)
+        key = level_legend(run.tree.level_count)
     elif color_by == "strain":
-        colors = color_by_scalar(run.tet_strain_magnitude()[tet])
+        strain = run.tet_strain_magnitude()[tet]
+        vmax = float(strain.max()) if len(strain) and strain.max() > 0 else 1.0
+        colors = color_by_scalar(strain, vmax=vmax)
+        key = strain_legend(vmax)
     else:
         colors = color_by_material(run.tet_material[tet])
+        names = [material.name for material in run.scene.materials]
+        key = material_legend(names, color_by_material(np.arange(len(names))))
     return SurfaceFrame(np.asarray(positions, np.float32), np.asarray(triangles, np.int32),
-                        np.asarray(colors, np.float32))
+                        np.asarray(colors, np.float32), legend=key if legend else None,
+                        edges=run.surface_edges() if edges else None)
 
 
 class StatsWriter:

@@ -276,20 +276,26 @@ class Run:
         return {name: (x[ids] - rest[ids]).mean(axis=0) for name, ids in self.probe_vertices.items()}
 
     # ------------------------------------------------------------ what a viewer needs
-    def surface(self):
+    def surface(self, embedded=True):
         """(positions (V, 3), triangles (K, 3), tet (K,) or per-vertex tet) of the visible surface.
 
-        Voxelized bodies show their embedded original surface; others the closed
-        surface of the active set. Returns (positions, triangles, tet_per_vertex).
+        Voxelized bodies show their embedded original surface (unless embedded=False); others the
+        closed surface of the active set. Returns (positions, triangles, tet_per_vertex).
         """
         snap = self.snapshot()
         x, active = snap.x, snap.tet_active
-        if self.tree.surface is not None:
+        if embedded and self.tree.surface is not None:
             positions, tet = embedded_positions(self.tree, active, x)
             return positions, self.tree.surface.faces, tet
         tris, source = self.surface_builder.triangles(active, snap.vertex_needed)
         # one vertex per triangle corner so each face carries its own tet's colour
         return x[tris.reshape(-1)], np.arange(3 * len(tris)).reshape(-1, 3), np.repeat(source, 3)
+
+    def surface_edges(self):
+        """(E, 2, 3) segments, m, of the element edges on the active set's surface: an edge whose
+        midpoint node is in use (a quadratic element's, or a finer neighbour's) is drawn through it."""
+        snap = self.snapshot()
+        return snap.x[self.surface_builder.edge_segments(snap.tet_active, snap.vertex_needed)]
 
     def tet_strain_magnitude(self):
         """(T,) Frobenius norm of each tet's Green strain tensor (last force pass)."""

@@ -280,13 +280,17 @@ class Levels:
 class Render:
     """How frames look. resolution: (width, height) px; camera_position, camera_lookat: m;
     fov: vertical field of view, degrees; color_by: "level", "strain" or "material";
-    wall_x: x of a wall drawn behind fixed vertices (None: no wall)."""
+    wall_x: x of a wall drawn behind fixed vertices (None: no wall); edges: draw the element
+    edges of the simulated surface (the tets' own, also for bodies whose embedded surface is
+    drawn otherwise); legend: draw what the colours mean."""
     resolution: tuple = (960, 540)
     camera_position: tuple = (0.5, 0.6, 2.2)
     camera_lookat: tuple = (0.5, 0.0, 0.0)
     fov: float = 45.0
     color_by: str = "level"
     wall_x: float | None = None
+    edges: bool = False
+    legend: bool = True
 
     def __post_init__(self):
         _require(lambda: len(self.resolution) == 2 and all(int(r) == r and 16 <= r <= 8192 for r in self.resolution),

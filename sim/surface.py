@@ -56,6 +56,24 @@ class SurfaceBuilder:
         return np.concatenate(done_tris), np.concatenate(done_source)
 
 
+    def edge_segments(self, active, needed):
+        """(S, 2) vertex pairs drawing the element edges on the active set's surface: the distinct
+        corner pairs of the active tets' body-surface faces, each drawn through its midpoint
+        vertex where that is in use (a quadratic element's edge node, or a finer neighbour's corner).
+
+        active: (T,) bool; needed: (N,) bool, as for ``triangles``.
+        """
+        tets = np.flatnonzero(active)
+        tet_index, face = np.nonzero(self.tree.tet_surface_faces[tets])
+        tris = self.tree.tet_vertices[tets[tet_index]][np.arange(len(tet_index))[:, None], TET_FACES[face]]
+        pairs = np.unique(np.sort(tris[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+        a, b = pairs[:, 0], pairs[:, 1]
+        m = self.midpoints(a, b)
+        through = (m >= 0) & needed[np.maximum(m, 0)]
+        return np.concatenate([pairs[~through], np.stack([a[through], m[through]], 1),
+                               np.stack([m[through], b[through]], 1)])
+
+
 def _split_pattern(tris, m, bits):
     """Children of triangles (v0, v1, v2) whose edges marked in ``bits`` are split at m."""
     v0, v1, v2 = tris[:, 0], tris[:, 1], tris[:, 2]

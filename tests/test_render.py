@@ -17,6 +17,7 @@ import pytest
 from sim.render import (FrameWriter, SurfaceFrame, color_by_level, color_by_material, color_by_scalar,
                         level_palette, make_viewer)
 from sim.render import writer as writer_module
+from sim.render.legend import level_legend
 from sim.scene import Render
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -281,6 +282,67 @@ def test_null_viewer_draws_nothing():
     viewer.close()
 
 
+@pytest.mark.parametrize("kind", ["software", "ggui"])
+def test_legend_and_edges_are_drawn(viewers, kind):
+    """The legend's swatches carry the level colours inside its panel at the top left and change
+    nothing elsewhere; an edge across the box's front face darkens the pixels it crosses."""
+    viewer = viewers(kind)
+    plain = viewer.render(box_surface())
+    keyed = box_surface()
+    keyed.legend = level_legend(3)
+    with_legend = viewer.render(keyed)
+    changed = np.any(with_legend != plain, axis=2)
+    rows, cols = np.nonzero(changed)
+    # a 160 x 120 picture is small: the panel may take most of its top-left quarter, no more
+    assert rows.max() < 0.6 * RESOLUTION[1] and cols.max() < 0.6 * RESOLUTION[0], "the legend spills out of its corner"
+    panel = with_legend[:rows.max() + 1, :cols.max() + 1].reshape(-1, 3).astype(int)
+    for color in level_palette(3):
+        distance = np.abs(panel - np.round(255 * color)).max(axis=1)
+        assert distance.min() <= 2, f"level colour {color} missing from the legend"
+
+    front_z = BOX_LOW[2] + BOX_SIZE[2]
+    y = BOX_LOW[1] + 0.5 * BOX_SIZE[1]
+    edged = box_surface()
+    edged.edges = np.array([[[0.15, y, front_z], [0.85, y, front_z]]])
+    with_edge = viewer.render(edged)
+    pixels, _ = viewer.camera.project(np.array([[0.5, y, front_z]]))
+    col, row = (int(v) for v in pixels[0])
+    assert with_edge[row, col].max() < 60 < plain[row, col].max(), (with_edge[row, col], plain[row, col])
+    assert np.all(with_edge[row + 3, col] == plain[row + 3, col]), "the edge is more than a few pixels wide"
+
+
+def test_surface_edges_are_the_element_edges():
+    """Every drawn edge segment is a side of a drawn surface triangle; a closed single-level
+    linear surface has 3/2 edges per triangle; quadratic elements draw each edge through its
+    node (two segments, and four triangles per element face); a refined tet's edges stay drawn."""
+    from hierarchy.mesh import box_mesh
+    from hierarchy.tree import build_hierarchy
+    from sim.surface import SurfaceBuilder
+
+    vertices, tets = box_mesh((2, 1, 1), (0.5, 0.25, 0.25))
+    for quadratic in (False, True):
+        tree = build_hierarchy(vertices, tets, 2, quadratic=quadratic)
+        builder = SurfaceBuilder(tree)
+        active = tree.tet_level == 0
+        needed = np.zeros(tree.vertex_count, bool)
+        needed[(tree.tet_nodes if quadratic else tree.tet_vertices)[active].reshape(-1)] = True
+        triangles, _ = builder.triangles(active, needed)
+        segments = builder.edge_segments(active, needed)
+        sides = {tuple(sorted(pair)) for tri in triangles for pair in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))}
+        assert {tuple(sorted(pair)) for pair in segments} <= sides
+        faces = len(triangles) // 4 if quadratic else len(triangles)
+        assert len(segments) == (2 if quadratic else 1) * 3 * faces // 2, (quadratic, len(segments), len(triangles))
+        if not quadratic:   # refine tet 0: its children's edges are drawn, and still only triangle sides
+            active[0] = False
+            active[tree.tet_first_child[0]:tree.tet_first_child[0] + 8] = True
+            needed[tree.tet_vertices[active].reshape(-1)] = True
+            triangles, _ = builder.triangles(active, needed)
+            segments = builder.edge_segments(active, needed)
+            sides = {tuple(sorted(pair)) for tri in triangles
+                     for pair in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))}
+            assert {tuple(sorted(pair)) for pair in segments} <= sides and len(segments) > 3 * faces // 2
+
+
 def test_surface_frame_rejects_bad_indices():
     with pytest.raises(ValueError, match="triangles"):
         SurfaceFrame(np.zeros((3, 3)), [[0, 1, 3]], np.zeros((3, 3)))
@@ -441,6 +503,7 @@ WINDOW_SCRIPT = textwrap.dedent("""
     from sim.render import run_window
     from sim.scene import Render
     from tests.test_render import box_surface
+    from sim.render.legend import level_legend
 
     class App:
         paused = False
@@ -450,14 +513,19 @@ WINDOW_SCRIPT = textwrap.dedent("""
             self.steps += 1
         def reset(self):
             self.steps = 0
-        def surface_frame(self, color_by):
+        edges = []
+        def surface_frame(self, color_by, edges):
             self.colorings.append(color_by)
+            self.edges.append(str(edges))
             frame = box_surface()
             frame.positions[:, 1] -= 0.01 * self.steps * frame.positions[:, 0] ** 2  # it sags
+            frame.legend = level_legend(3)
+            if edges:
+                frame.edges = frame.positions[frame.triangles[:, :2]]
             return frame
 
     # Key presses by frame, fed through GGUI's event call (the real events are still drained).
-    SCRIPT = {1: [" "], 2: ["n"], 3: ["c"], 4: ["p"], 5: [" "], 7: ["Escape"]}
+    SCRIPT = {1: [" "], 2: ["n"], 3: ["c"], 4: ["p"], 5: [" "], 6: ["e"], 7: ["Escape"]}
     polls = []
     real_get_events = ti.ui.Window.get_events
     def scripted_get_events(self, tag=None):
@@ -469,7 +537,7 @@ WINDOW_SCRIPT = textwrap.dedent("""
     app = App()
     render = Render(resolution=(160, 120), wall_x=0.0)
     frames = run_window(app, render, ground_height=-0.5, max_frames=int(__import__("sys").argv[1]))
-    print(f"WINDOW frames={frames} steps={app.steps} colorings={','.join(app.colorings)}")
+    print(f"WINDOW frames={frames} steps={app.steps} colorings={','.join(app.colorings)} edges={','.join(app.edges)}")
 """)
 
 
@@ -501,6 +569,7 @@ def test_interactive_window_keys(tmp_path):
     # 0 step | 1 pause | 2 'n' one step | 3 'c' strain | 4 'p' screenshot | 5 unpause, step | 6 step | 7 Esc
     assert state["frames"] == "7" and state["steps"] == "4", state
     assert state["colorings"].split(",") == ["level"] * 3 + ["strain"] * 4, state
+    assert state["edges"].split(",") == ["False"] * 6 + ["True"], state   # 'e' in frame 6
     screenshot = imread(tmp_path / "screenshot_000.png")
     orange = (screenshot[..., 0].astype(int) - screenshot[..., 2]) > 60
     assert screenshot.shape[:2] == (120, 160) and orange.sum() > 500, "the body is missing from the screenshot"

@@ -31,8 +31,8 @@ SMOKE = {
     "stiff_soft_block": dict(frames=2),
     "anisotropic_block": dict(frames=6),
     "anisotropic_block_rotated": dict(frames=6),
-    "rubber_ball": dict(frames=12),   # first contact in frame 10 (0.5 m drop), rebound by frame 12
-    "mesh_drop": dict(frames=4),      # still falling: contact comes in frame 7
+    "rubber_ball": dict(frames=8),    # first contact in frame 4 (thrown down from 0.2 m), rebound by frame 7
+    "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 4
 }
 DEFAULT_SMOKE = dict(frames=3)
 
@@ -175,13 +175,15 @@ def test_scene_stays_healthy(trajectories, path):
 
 
 # ------------------------------------------------------------------ physical checks
-def expected_drop(gravity, damping, t):
-    """(3,) displacement of a free body's centre of mass after t seconds from rest, m:
-    g t^2 / 2, or with mass-proportional damping c: g / c (t - (1 - exp(-c t)) / c)."""
-    g = np.asarray(gravity, dtype=np.float64)
+def expected_drop(gravity, damping, t, v0=(0.0, 0.0, 0.0)):
+    """(3,) displacement of a free body's centre of mass after t seconds from velocity v0, m:
+    v0 t + g t^2 / 2, or with mass-proportional damping c:
+    v0 (1 - exp(-c t)) / c + g / c (t - (1 - exp(-c t)) / c)."""
+    g, v0 = np.asarray(gravity, dtype=np.float64), np.asarray(v0, dtype=np.float64)
     if damping == 0:
-        return 0.5 * g * t * t
-    return g / damping * (t - (1.0 - np.exp(-damping * t)) / damping)
+        return v0 * t + 0.5 * g * t * t
+    decay = (1.0 - np.exp(-damping * t)) / damping
+    return v0 * decay + g / damping * (t - decay)
 
 
 def frames_before_contact(t):
@@ -207,7 +209,7 @@ def check_free_fall(t, min_frames=3):
     g = np.linalg.norm(simulation.gravity)
     for k, frame in enumerate(before, start=1):
         got = t.com(frame) - com0
-        want = expected_drop(simulation.gravity, simulation.velocity_damping, frame.time)
+        want = expected_drop(simulation.gravity, simulation.velocity_damping, frame.time, simulation.initial_velocity)
         tol = 0.5 * g * frame.time * frame.dt + 1e-4
         assert np.abs(got - want).max() <= tol, (
             f"{t.name} frame {k} (t = {frame.time:.3f} s): centre of mass moved {got} m, "
@@ -239,7 +241,7 @@ def check_cantilever(t):
 def check_rubber_ball(t):
     """Free fall until contact, then the ground stops it (never below: checked every frame
     in test_scene_stays_healthy) and it bounces back up."""
-    before = check_free_fall(t, min_frames=8)  # contact at sqrt(2 x 0.5 m / g) = 0.32 s, frame 10
+    before = check_free_fall(t, min_frames=3)  # 0.2 m = 1 m/s t + g t^2 / 2: contact at 0.12 s, frame 4
     assert len(before) < len(t.frames), "the ball never reached the ground; run more frames"
     heights = np.array([t.com(frame)[1] for frame in t.frames])
     lowest = int(np.argmin(heights))

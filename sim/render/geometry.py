@@ -98,6 +98,34 @@ def body_corners(frame, smooth_normals):
                    frame.colors[triangles].reshape(-1, 3))
 
 
+EDGE_COLOR = (0.06, 0.06, 0.07)
+EDGE_WIDTH_PX = 1.3
+# Edges are drawn this fraction of their depth nearer the camera than the surface they lie on,
+# enough to win every depth test against it (both renderers) and too little to show edges
+# from behind a body that is more than a few millimetres thick at 1 m.
+EDGE_LIFT = 0.002
+
+
+def edge_ribbons(edges, camera, width_px=EDGE_WIDTH_PX):
+    """Corners of thin dark quads, one per segment of ``edges`` (E, 2, 3), facing the camera and
+    ``width_px`` pixels wide at their depth: lines that both renderers draw as triangles."""
+    if edges is None or len(edges) == 0:
+        return None
+    a, b = edges[:, 0].astype(np.float64), edges[:, 1].astype(np.float64)
+    eye = np.asarray(camera.position, dtype=np.float64)
+    to_eye = eye - 0.5 * (a + b)
+    depth = np.linalg.norm(to_eye, axis=1, keepdims=True)
+    to_eye /= np.maximum(depth, 1e-12)
+    metres_per_pixel = 2.0 * np.tan(np.radians(camera.fov) / 2) * depth / camera.resolution[1]
+    side = _unit_rows(np.cross(b - a, to_eye)) * (0.5 * width_px * metres_per_pixel)
+    lift = to_eye * (EDGE_LIFT * depth)
+    quads = np.stack([a - side, b - side, b + side, a + side], axis=1) + lift[:, None, :]
+    triangles = quads[:, [0, 1, 2, 0, 2, 3]].reshape(-1, 3)
+    normals = np.repeat(to_eye, 6, axis=0)
+    colors = np.broadcast_to(np.asarray(EDGE_COLOR), triangles.shape)
+    return Corners(triangles.astype(np.float32), normals.astype(np.float32), colors.astype(np.float32))
+
+
 def _quads(corners, normal, colors):
     """(Q, 4, 3) quad corners counter-clockwise about ``normal`` -> Corners of 2Q triangles."""
     corners = np.asarray(corners, dtype=np.float32)

@@ -16,7 +16,8 @@ import taichi as ti
 from taichi.ui.utils import get_field_info
 
 from sim.render.camera import AMBIENT, BACKGROUND, FAR, NEAR, Camera, orbit
-from sim.render.geometry import SmoothNormals, body_corners, scenery_corners
+from sim.render.geometry import Corners, SmoothNormals, body_corners, edge_ribbons, scenery_corners
+from sim.render.legend import draw_legend, text_lines
 
 _ICD_DIRECTORIES = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d",
                     os.path.expanduser("~/.local/share/vulkan/icd.d"))
@@ -145,7 +146,8 @@ class GGUIViewer:
         if self._scenery is None:
             self._scenery = _VertexBuffer()
             self._scenery.upload(scenery_corners(frame, self.ground_height, self.wall_x))
-        self._body.upload(body_corners(frame, self._smooth_normals))
+        self._body.upload(Corners.concatenate([body_corners(frame, self._smooth_normals),
+                                               edge_ribbons(frame.edges, camera)]))
         self._ti_camera.position(*camera.position)
         self._ti_camera.lookat(*camera.lookat)
         self._ti_camera.up(*camera.up)
@@ -165,7 +167,8 @@ class GGUIViewer:
         """The frame as an (H, W, 3) uint8 image (also shown when the window is visible)."""
         self.draw(frame)
         buffer = self.window.get_image_buffer_as_numpy()  # (W, H, 4) float in [0, 1], y up
-        image = (np.clip(buffer[:, ::-1, :3].transpose(1, 0, 2), 0, 1) * 255 + 0.5).astype(np.uint8)
+        image = draw_legend((np.clip(buffer[:, ::-1, :3].transpose(1, 0, 2), 0, 1) * 255 + 0.5).astype(np.uint8),
+                            frame.legend)
         if self.show_window:  # reading the buffer used up this frame's drawing: lay it out again
             self.draw(frame)
             self.window.show()
@@ -183,14 +186,18 @@ COLORINGS = ("level", "strain", "material")
 class WindowControls:
     """Key and mouse state of the interactive window, apart from GGUI so it can be tested alone.
 
-    Keys: space pause, n single step, r reset, c cycle colouring, p screenshot, Esc close,
-    = / + / Up zoom in, - / Down zoom out, Left / Right turn; right mouse drag orbits.
+    Keys: space pause, n single step, r reset, c cycle colouring, e element edges on/off,
+    p screenshot, Esc close, = / + / Up zoom in, - / Down zoom out, Left / Right turn; right
+    mouse drag orbits.
     """
+    HELP = ("controls: right-drag orbit, =/- or Up/Down zoom, Left/Right turn, space pause, n step, "
+            "r reset, c colouring, e edges, p screenshot, Esc close")
     ZOOM_STEP = 0.9  # distance factor per zoom key press
 
-    def __init__(self, camera, color_by="level"):
+    def __init__(self, camera, color_by="level", edges=False):
         self.home = camera
         self.color_by = color_by
+        self.edges = edges
         self.yaw = 0.0  # rad
         self.pitch = 0.0  # rad
         self.zoom = 1.0
@@ -206,6 +213,8 @@ class WindowControls:
             return {"n": "step", "r": "reset", "p": "screenshot"}[key]
         if key == "c":
             self.color_by = COLORINGS[(COLORINGS.index(self.color_by) + 1) % len(COLORINGS)]
+        elif key == "e":
+            self.edges = not self.edges
         elif key in ("=", "+", ti.ui.UP):
             self.zoom *= self.ZOOM_STEP
         elif key in ("-", ti.ui.DOWN):
@@ -234,11 +243,12 @@ def _screenshot_path():
 def run_window(app, render, ground_height=None, max_frames=None, color_by=None, title="Adaptive FEM"):
     """Show ``app`` in an interactive GGUI window until Esc, closing it, or ``max_frames`` frames.
 
-    app: any object with step_frame(), reset(), surface_frame(color_by) -> SurfaceFrame and a
-    boolean attribute ``paused``. Returns the number of frames shown.
+    app: any object with step_frame(), reset(), surface_frame(color_by, edges) -> SurfaceFrame
+    and a boolean attribute ``paused``. Returns the number of frames shown.
     """
     viewer = GGUIViewer(render, ground_height, show_window=True, title=title)
-    controls = WindowControls(viewer.camera, color_by or render.color_by)
+    controls = WindowControls(viewer.camera, color_by or render.color_by, render.edges)
+    print(WindowControls.HELP)
     window = viewer.window
     frames = 0
     last_cursor = None
@@ -265,7 +275,13 @@ def run_window(app, render, ground_height=None, max_frames=None, color_by=None, 
             last_cursor = cursor
             if not app.paused or step_once:
                 app.step_frame()
-            viewer.draw(app.surface_frame(controls.color_by), controls.camera())
+            frame = app.surface_frame(controls.color_by, controls.edges)
+            viewer.draw(frame, controls.camera())
+            if frame.legend is not None:   # the window's canvas takes no overlay: ImGui text instead
+                lines = text_lines(frame.legend)
+                with window.get_gui().sub_window("legend", 0.01, 0.01, 0.24, 0.03 + 0.04 * len(lines)) as gui:
+                    for text, color in lines:
+                        gui.text(text, color=color)
             if screenshot:  # must come before show()
                 path = _screenshot_path()
                 window.save_image(path)

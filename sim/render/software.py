@@ -4,13 +4,15 @@ One pass scatters every triangle's pixels into a 64-bit z-buffer whose key packs
 (1/depth as float bits: bigger is nearer) above the triangle index, so one atomic max both
 depth-tests and picks the winner deterministically. A second pass shades each pixel from its
 winning triangle: perspective-correct interpolation of position, normal and colour, then the
-same Lambert model GGUI uses (camera.lights, camera.AMBIENT).
+same Lambert model GGUI uses (camera.lights, camera.AMBIENT). Edges and the legend are drawn
+as GGUIViewer draws them (geometry.edge_ribbons, legend.draw_legend).
 """
 import numpy as np
 import taichi as ti
 
 from sim.render.camera import AMBIENT, BACKGROUND, NEAR, Camera
-from sim.render.geometry import Corners, SmoothNormals, body_corners, clip_near, scenery_corners
+from sim.render.geometry import Corners, SmoothNormals, body_corners, clip_near, edge_ribbons, scenery_corners
+from sim.render.legend import draw_legend
 
 
 @ti.func
@@ -104,7 +106,8 @@ class SoftwareViewer:
         """The frame as an (H, W, 3) uint8 image."""
         if self._scenery is None:
             self._scenery = scenery_corners(frame, self.ground_height, self.wall_x)
-        corners = Corners.concatenate([self._scenery, body_corners(frame, self._smooth_normals)])
+        corners = Corners.concatenate([self._scenery, body_corners(frame, self._smooth_normals),
+                                       edge_ribbons(frame.edges, self.camera)])
         width, height = self.camera.resolution
         attributes = np.concatenate([corners.positions, corners.normals, corners.colors], axis=1)
         view, attributes = clip_near(self.camera.to_view(corners.positions), attributes, NEAR)
@@ -119,7 +122,7 @@ class SoftwareViewer:
         else:  # the kernels need non-empty arrays
             screen, attributes = np.zeros((3, 3), np.float32), np.zeros((3, 9), np.float32)
         _shade(screen, attributes, zbuffer, self._background, self._lights, len(self._lights), AMBIENT, image)
-        return image
+        return draw_legend(image, frame.legend)
 
     def close(self):
         pass
