@@ -3,6 +3,7 @@ import itertools
 
 import numpy as np
 
+from hierarchy.progress import progress
 from hierarchy.quality import signed_volumes
 
 
@@ -200,7 +201,7 @@ def winding_number(points, vertices, faces):
     tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]  # (F, 3, 3)
     out = np.empty(len(points))
     chunk = max(1, 4_000_000 // len(tri))  # bounds the (chunk, F, 3, 3) temporaries to ~300 MB
-    for s in range(0, len(points), chunk):
+    for s in progress(range(0, len(points), chunk), "voxelizing: inside test"):
         r = tri[None, :, :, :] - points[s:s + chunk, None, None, :]  # (p, F, 3, 3)
         length = np.linalg.norm(r, axis=3)
         a, b, c = r[:, :, 0], r[:, :, 1], r[:, :, 2]

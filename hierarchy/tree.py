@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hierarchy.mesh import MeshError, orient_positive
+from hierarchy.progress import progress
 from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count
 from hierarchy.refine import TET_EDGES, refine_red
 from hierarchy.shape import quadratic_shape_values
@@ -248,7 +249,7 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh", quad
     bey_tets = [orient_positive(vertices, tets)]
     parent_edges = [np.full((len(vertices), 2), -1, dtype=np.int64)]
     level_vertex_start = [0, len(vertices)]
-    for _ in range(int(levels) - 1):
+    for _ in progress(range(int(levels) - 1), f"{name}: refining"):
         vertices, children, edges = refine_red(vertices, bey_tets[-1])
         bey_tets.append(children.astype(np.int32))
         parent_edges.append(edges)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hierarchy.progress import progress
 from precompute import cache, fem
 from precompute.classes import classify_level, material_table
 from precompute.solve import BASES, MIN_DET_F, Batch, extract_subproblem, linear_homogenize, relax
@@ -225,7 +226,9 @@ def _batches(problems, copies):
 
 def _coarse_matrix(problems, stiffness, regulariser, what, definite):
     """Symmetrised coarse 6x6 per sub-problem; ValueError naming the tet when it is not (semi-)definite."""
-    out = np.concatenate([linear_homogenize(problems[s], stiffness, regulariser) for s in _batches(problems, 1)])
+    batches = list(_batches(problems, 1))
+    out = np.concatenate([linear_homogenize(problems[s], stiffness, regulariser)
+                          for s in progress(batches, f"precompute: coarse {what}")])
     try:
         check_spd(out, semi=not definite)
     except NotSPDError as error:
@@ -240,7 +243,9 @@ def sample_conditions(problems, stiffness, coarse_C, alphas, linear_tol):
     stiffness: (M, 6, 6) fine C per material; coarse_C: (P, 6, 6); alphas: (S,) increasing |alpha|.
     Returns stress, coarse, error (P, 6, 2, S) and alpha_limit (P, 6, 2), inf where no sample failed.
     """
-    parts = [_sample_batch(problems[s], stiffness, coarse_C[s], alphas, linear_tol) for s in _batches(problems, 12)]
+    batches = list(_batches(problems, 12))
+    parts = [_sample_batch(problems[s], stiffness, coarse_C[s], alphas, linear_tol)
+             for s in progress(batches, "precompute: level selection conditions")]
     return tuple(np.concatenate(arrays) for arrays in zip(*parts))
 
 
