@@ -261,6 +261,7 @@ def main(argv=None):
         if args.plot_precompute is not None:
             return plot_precompute(scene, scene_dir, args.plot_precompute, out_dir)
         run = Run(scene, scene_dir)
+        print(f"{scene.name}: {scene.simulation.frames} frames, {run.cost.describe()}")
         headless = not window
         if headless:
             run_headless(run, scene, args, out_dir)

@@ -109,3 +109,26 @@ def characteristic_lengths(tree):
     areas = np.stack([0.5 * np.linalg.norm(np.cross(x[:, b] - x[:, a], x[:, c] - x[:, a]), axis=1)
                       for a, b, c in faces], axis=1)
     return 3.0 * tree.tet_rest_volume / areas.max(axis=1)
+
+
+# Headroom kept below the float type's limits: forces, accelerations and energies are
+# products of these quantities with strains and dt, and must stay normal numbers.
+PRECISION_HEADROOM = 1e6
+
+
+def check_precision(tree, materials, tet_C, dtype=None):
+    """SceneError when the body's masses or forces would underflow or overflow the fields'
+    float type (the default_fp of ti.init; f32's normal range is 1.2e-38 .. 3.4e38)."""
+    if dtype is None:
+        import taichi as ti
+        dtype = np.float64 if ti.lang.impl.current_cfg().default_fp == ti.f64 else np.float32
+    info = np.finfo(dtype)
+    lightest = float(np.min(materials.tet_density * tree.tet_rest_volume)) / 36.0   # a corner's lumped share
+    heaviest_force = float(np.abs(tet_C).max() * np.max(tree.tet_rest_volume) ** (2.0 / 3.0))
+    name = "f64" if dtype == np.float64 else "f32"
+    if lightest < info.tiny * PRECISION_HEADROOM:
+        raise SceneError(f"Scene.geometry: the lightest node mass {lightest:.3g} kg underflows {name} "
+                         f"(smallest normal {info.tiny:.3g}); a body this small needs --precision f64, or metres")
+    if heaviest_force > float(info.max) / PRECISION_HEADROOM or heaviest_force / lightest > float(info.max) / PRECISION_HEADROOM:
+        raise SceneError(f"Scene.geometry: element forces near {heaviest_force:.3g} N overflow {name} "
+                         f"(largest {info.max:.3g}); use --precision f64, or check the units of the body and material")

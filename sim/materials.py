@@ -26,11 +26,22 @@ def _numbers(**values):
             raise MaterialError(f"{name} must be finite, got {value}")
 
 
+# Physical ranges: finite values outside them are typos or unit mistakes, and would make a run
+# that never ends (E = 1e300 Pa: a stable time step of 1e-150 s) or a meaningless one.
+PHYSICAL_E = (1.0, 1.0e13)          # Pa: softer than any gel (1e3) .. stiffer than diamond (1.2e12)
+PHYSICAL_STIFFNESS_MAX = 1.0e16     # Pa, largest eigenvalue of C (diamond-stiff and nearly incompressible)
+PHYSICAL_DENSITY = (0.1, 1.0e5)     # kg/m^3: below aerogel (1) .. above osmium (22,590)
+PHYSICAL_VISCOSITY_MAX = 1.0e12     # Pa s, largest eigenvalue of D (pitch 1e8, glass near its softening point 1e12)
+
+
 def isotropic_stiffness(E, nu):
     """6x6 Voigt stiffness of an isotropic material. E: Young's modulus, Pa; nu in (-1, 0.5)."""
     _numbers(E=E, nu=nu)
     if not E > 0:
         raise MaterialError(f"E must be positive (Pa), got {E}")
+    if not PHYSICAL_E[0] <= E <= PHYSICAL_E[1]:
+        raise MaterialError(f"E = {E:g} Pa lies outside the physical range {PHYSICAL_E[0]:g} .. {PHYSICAL_E[1]:g} Pa "
+                            f"(gel 1e3, rubber 1e6, steel 2e11): give E in Pa")
     if not -1.0 < nu < 0.5:
         raise MaterialError(f"nu must lie in (-1, 0.5), got {nu}")
     lam = E * nu / ((1 + nu) * (1 - 2 * nu))
@@ -117,6 +128,14 @@ class Material:
         check_stiffness(self.C, f"material {self.name!r} C")
         if not self.density > 0:
             raise MaterialError(f"material {self.name!r} density must be positive (kg/m^3), got {self.density}")
+        if not PHYSICAL_DENSITY[0] <= self.density <= PHYSICAL_DENSITY[1]:
+            raise MaterialError(f"material {self.name!r} density = {self.density:g} kg/m^3 lies outside the physical "
+                                f"range {PHYSICAL_DENSITY[0]:g} .. {PHYSICAL_DENSITY[1]:g} kg/m^3 (water 1000, "
+                                f"steel 7850): give it in kg/m^3")
+        stiffest = float(np.linalg.eigvalsh(np.asarray(self.C, dtype=np.float64)).max())
+        if stiffest > PHYSICAL_STIFFNESS_MAX:
+            raise MaterialError(f"material {self.name!r} C: largest stiffness {stiffest:g} Pa is above the physical "
+                                f"{PHYSICAL_STIFFNESS_MAX:g} Pa: give C in Pa")
         D = np.asarray(self.D, dtype=np.float64)
         if D.shape != (6, 6):
             raise MaterialError(f"material {self.name!r} D must be a symmetric positive semi-definite 6x6, "
@@ -125,6 +144,9 @@ class Material:
             check_spd(D, semi=True)
         except NotSPDError as error:
             raise MaterialError(f"material {self.name!r} D {error}") from None
+        if not np.all(np.isfinite(D)) or np.linalg.eigvalsh(D).max() > PHYSICAL_VISCOSITY_MAX:
+            raise MaterialError(f"material {self.name!r} viscosity: largest {np.abs(D).max():g} Pa s is above the "
+                                f"physical {PHYSICAL_VISCOSITY_MAX:g} Pa s (rubber about 1-10): give it in Pa s")
 
     def max_wave_speed(self):
         """Largest elastic wave speed sqrt(lambda_max(C) / rho), m/s (bounds the P-wave speed)."""

@@ -11,13 +11,13 @@ import numpy as np
 import taichi as ti
 
 from precompute import precompute_levels
-from sim.body import body_materials, build_tree, group_sum
+from sim.body import body_materials, build_tree, check_precision, group_sum
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
 from sim.simulator import Simulator, TimeStepping
 from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
-from sim.timestep import stable_dt_per_level
+from sim.timestep import MAX_STEPS, run_cost, stable_dt_per_level
 
 
 @dataclass
@@ -114,6 +114,18 @@ class Run:
             if sim_options.dt > limit:
                 raise SceneError(f"Simulation.dt: {sim_options.dt:.3g} s exceeds the stable limit "
                                  f"{limit:.3g} s of level {self.finest_allowed}; use dt <= {limit:.3g} or dt=None")
+        check_precision(tree, materials, pre.tet_C)   # before the step count: a body too small for f32 has a tiny dt too
+        time_stepping = TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety)
+        start_level = min(levels.start_level if levels.mode == "adaptive" else self.uniform_level, self.finest_allowed)
+        self.cost = run_cost(sim_options.frames * sim_options.frame_time, time_stepping.dt_for(start_level),
+                             time_stepping.dt_for(self.finest_allowed), tree.level_tet_count[start_level],
+                             tree.level_tet_count[self.finest_allowed], levels.element)
+        if self.cost.steps_high > MAX_STEPS:
+            raise SceneError(
+                f"Simulation.frames: {sim_options.frames} frames ({self.cost.simulated:g} s simulated) at the "
+                f"{time_stepping.dt_for(self.finest_allowed):.3g} s time step of level {self.finest_allowed} take "
+                f"{self.cost.steps_high:.3g} steps, over the limit of {MAX_STEPS:.0e}: simulate fewer frames, or use "
+                f"fewer Levels, a coarser mesh or a softer material")
         switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
@@ -121,7 +133,7 @@ class Run:
                              ground_friction=sim_options.ground_friction,
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
-                             time_stepping=TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety))
+                             time_stepping=time_stepping)
         self.fixed = fixed
         self.wave_speed = materials.max_wave_speed
         self.inverted_frames = 0

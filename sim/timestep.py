@@ -1,4 +1,7 @@
-"""The stable explicit time step of each level (DESIGN.md 3, 3.1), computed once at set-up."""
+"""The stable explicit time step of each level (DESIGN.md 3, 3.1), computed once at set-up,
+and what a run of a given length costs in steps."""
+from dataclasses import dataclass
+
 import numpy as np
 
 from sim.body import characteristic_lengths
@@ -59,3 +62,44 @@ def quadratic_dt_per_level(tree, C, D, density):
     tau, _ = _relaxation_time(C, D)
     elastic = 2.0 / omega
     return _per_level(tree, elastic * _viscous_factor(0.5 * omega * tau)), _per_level(tree, elastic)
+
+
+# A run of more steps is a mistake, not a simulation: 1e8 steps at 0.1 ms each are 3 hours.
+MAX_STEPS = 10 ** 8
+# Rough wall time per step on a 2-core CPU (measured for bench/adaptive.md, Taichi on ti.cpu):
+# a fixed cost, plus this much per active element; for the up-front estimate only.
+STEP_OVERHEAD_S = 30e-6
+ELEMENT_STEP_S = {"linear": 0.12e-6, "quadratic": 0.45e-6}
+
+
+@dataclass(frozen=True)
+class RunCost:
+    """What a run of ``simulated`` seconds costs at its coarsest and at its finest (s, steps):
+    the start level all the way (a run that never refines) and the finest allowed level all the
+    way (a run that refines everything). Wall times are estimates from ELEMENT_STEP_S."""
+    simulated: float
+    steps_low: int
+    steps_high: int
+    wall_low: float
+    wall_high: float
+
+    def describe(self):
+        steps = f"{self.steps_low:,}" if self.steps_low == self.steps_high else f"{self.steps_low:,} to {self.steps_high:,}"
+        wall = (_duration(self.wall_low) if self.wall_low == self.wall_high
+                else f"{_duration(self.wall_low)} to {_duration(self.wall_high)}")
+        return f"{self.simulated:.4g} s simulated in {steps} steps, about {wall} wall on a 2-core CPU"
+
+
+def _duration(seconds):
+    if seconds < 120:
+        return f"{seconds:.2g} s"
+    return f"{seconds / 60:.3g} min" if seconds < 7200 else f"{seconds / 3600:.3g} h"
+
+
+def run_cost(simulated, dt_low_level, dt_high_level, elements_low, elements_high, element):
+    """RunCost of ``simulated`` seconds at dt_low_level s with elements_low active elements (the
+    coarse bound) and at dt_high_level with elements_high (the fine bound)."""
+    per_element = ELEMENT_STEP_S[element]
+    steps_low, steps_high = (int(np.ceil(simulated / dt)) for dt in (dt_low_level, dt_high_level))
+    return RunCost(simulated, steps_low, steps_high, steps_low * (STEP_OVERHEAD_S + per_element * elements_low),
+                   steps_high * (STEP_OVERHEAD_S + per_element * elements_high))

@@ -6,6 +6,7 @@ The valid scene itself must run (exit 0), so each failure is the mistake's and n
 Scenes outside scenes/ need no path set-up: load_scene puts the project and scenes/ on sys.path.
 """
 import os
+import re
 import subprocess
 import sys
 import time
@@ -83,6 +84,17 @@ CASES = {
                              material="anisotropic(C, density=1000.0)"), ["C is not symmetric"]),
     "density_zero": (dict(material="isotropic(E=1.0e6, nu=0.3, density=0.0)"), ["density must be positive"]),
     "density_negative": (dict(material="isotropic(E=1.0e6, nu=0.3, density=-1000.0)"), ["density must be positive"]),
+    "E_absurd": (dict(material="isotropic(E=1.0e300, nu=0.3, density=1000.0)"),
+                 ["E = 1e+300 Pa", "outside the physical range", "give E in Pa"]),
+    "density_absurd": (dict(material="isotropic(E=1.0e6, nu=0.3, density=1.0e300)"),
+                       ["density = 1e+300 kg/m^3", "outside the physical range"]),
+    "viscosity_absurd": (dict(material="isotropic(E=1.0e6, nu=0.3, density=1000.0, shear_viscosity=1e20)"),
+                         ["viscosity", "above the physical"]),
+    "too_many_steps": (dict(simulation="Simulation(frames=10**8, fixed=lambda X: X[:, 0] <= 1e-9)"),
+                       ["Simulation.frames", "steps, over the limit of 1e+08", "fewer frames"]),
+    "body_too_small_for_f32": (dict(geometry="Box(cells=(2, 1, 1), size=(2e-12, 1e-12, 1e-12))",
+                                    simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-24)"),
+                               ["Scene.geometry", "underflows f32", "--precision f64"]),
     "mesh_missing": (dict(geometry="MeshFile(path='missing.obj', pitch=0.25)", simulation="Simulation(frames=1)"),
                      ["MeshFile.path", "missing.obj", "does not exist"]),
     "mesh_not_watertight": (dict(geometry="MeshFile(path='open_cube.obj', pitch=0.25)", simulation="Simulation(frames=1)"),
@@ -135,6 +147,20 @@ def test_the_valid_scene_runs(tmp_cwd, capsys):
     path = write_scene(tmp_cwd)
     status, err = run_main([path, "--headless", "--renderer", "null", "--no-video", "--out", tmp_cwd / "out"], capsys)
     assert status == 0, err
+
+
+def test_a_long_legitimate_run_says_what_it_costs(tmp_cwd, capsys):
+    """Steel (E = 2e11 Pa) is stiff, not absurd: it runs, and says up front how many steps it takes."""
+    path = write_scene(tmp_cwd, material="isotropic(E=2.0e11, nu=0.3, density=7850.0)")
+    status = main.main([str(path), "--headless", "--renderer", "null", "--no-video", "--out", str(tmp_cwd / "out")])
+    out, err = capsys.readouterr()
+    assert status == 0, err
+    line = next(line for line in out.splitlines() if "steps, about" in line)
+    steps = [int(n.replace(",", "")) for n in re.findall(r"([\d,]+) (?:to|steps)", line)]
+    # each level halves the elements and the time step: twice the steps at level 1 as at level 0
+    assert len(steps) == 2 and 1.8 < steps[1] / steps[0] < 2.2, line
+    taken = int(re.search(r"\((\d+) steps\)", out).group(1))
+    assert steps[0] <= taken <= steps[1], (taken, line)
 
 
 @pytest.mark.parametrize("case", list(CASES))
