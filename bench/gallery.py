@@ -1,9 +1,12 @@
 """Render the README gallery: one frame of every scene, coloured as the scene says.
 
-    python bench/gallery.py [--frames N] [--res 480x270]
+    python bench/gallery.py [--frames N] [--res 480x270] [--edges] [--color C] [--out FILE] [SCENE ...]
 
 Writes docs/gallery/<scene>.png (among the first N frames, the one showing the most levels
-at once, then the most deformed) and prints each scene's run time and active-tet range.
+at once, then the most deformed; --out names the file of a single scene) and prints each
+scene's run time and active-tet range. The README's edge pictures:
+    python bench/gallery.py --edges scenes/cantilever.py --out docs/edges_level.png
+    python bench/gallery.py --edges --color strain scenes/cantilever.py --out docs/edges_strain.png
 """
 import argparse
 import os
@@ -19,6 +22,9 @@ def main():
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--res", default="480x270")
     parser.add_argument("--renderer", default="auto")
+    parser.add_argument("--edges", action="store_true", help="draw the element edges")
+    parser.add_argument("--color", choices=["level", "strain", "material"], help="colouring (default: the scene's)")
+    parser.add_argument("--out", help="output file (one scene only)")
     parser.add_argument("scenes", nargs="*")
     args = parser.parse_args()
 
@@ -38,9 +44,12 @@ def main():
     out_dir = os.path.join(ROOT, "docs", "gallery")
     os.makedirs(out_dir, exist_ok=True)
     paths = args.scenes or scene_files()
+    if args.out and len(paths) != 1:
+        parser.error("--out needs exactly one scene")
     for path in paths:
         scene = load_scene(path)
-        scene = dataclasses.replace(scene, render=dataclasses.replace(scene.render, resolution=(width, height)))
+        scene = dataclasses.replace(scene, render=dataclasses.replace(
+            scene.render, resolution=(width, height), edges=args.edges, color_by=args.color or scene.render.color_by))
         start = time.perf_counter()
         run = Run(scene, os.path.dirname(path), log=lambda *a: None)
         viewer = make_viewer(args.renderer, scene.render, ground_height=scene.simulation.ground_height)
@@ -54,7 +63,7 @@ def main():
             if score > best_score:
                 best, best_score = viewer.render(surface_frame(run, scene.render.color_by)), score
         viewer.close()
-        iio.imwrite(os.path.join(out_dir, f"{scene.name}.png"), best)
+        iio.imwrite(args.out if args.out else os.path.join(out_dir, f"{scene.name}.png"), best)
         print(f"{scene.name}: {time.perf_counter() - start:.1f} s for {len(actives)} frames, "
               f"active tets {min(actives)}..{max(actives)}")
 

@@ -9,7 +9,7 @@ from sim.scene import Levels, MeshFile, Render, Scene, Simulation
 SCENE = Scene(
     name="mesh_drop",
     description="a surface mesh file voxelized and dropped on the ground (default: a torus)",
-    geometry=MeshFile(path="assets/torus.obj", pitch=0.07, scale=1.0, offset=(0.0, 0.35, 0.0)),
+    geometry=MeshFile(path="assets/torus.obj", pitch=0.07, scale=1.0, offset=(0.0, 0.4, 0.0)),
     material=isotropic(E=1.0e5, nu=0.35, density=1000.0, shear_viscosity=1.5, name="jelly"),
     simulation=Simulation(frames=45, ground_height=0.0, ground_friction=0.4),
     levels=Levels(count=3),

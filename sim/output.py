@@ -160,6 +160,38 @@ def centre_strain_and_stress(run, x, tets):
     return E, sigma
 
 
+def strain_energy(run, x, tets):
+    """StVK strain energy (J) of the tets ``tets`` at positions x (N, 3): 1/2 e(E) . C e(E)
+    integrated by the element's own rule (one point for linear tets, the 4-point rule for
+    quadratic ones), with each tet's own (for coarse tets, precomputed) C."""
+    from hierarchy.shape import quadrature
+
+    tree = run.tree
+    if len(tets) == 0:
+        return 0.0
+    G, weights = quadrature(tree.vertex_rest[tree.tet_vertices[tets]], tree.quadratic)
+    nodes = tree.tet_nodes[tets] if tree.quadratic else tree.tet_vertices[tets]
+    F = np.einsum("ani,aqnj->aqij", x[nodes].astype(np.float64), G)
+    E = 0.5 * (np.einsum("aqki,aqkj->aqij", F, F) - np.eye(3))
+    e = np.stack([E[..., 0, 0], E[..., 1, 1], E[..., 2, 2], 2 * E[..., 1, 2], 2 * E[..., 0, 2], 2 * E[..., 0, 1]], -1)
+    density = 0.5 * np.einsum("aqi,aij,aqj->aq", e, run.precompute.tet_C[tets], e)
+    return float(np.sum(density * weights))
+
+
+def energy_and_momentum(run, vertex_mass):
+    """Kinetic, StVK elastic and gravitational energy (J; gravity's relative to the origin),
+    linear (kg m/s) and angular momentum (about the origin, kg m^2/s) of the degrees of
+    freedom (used, not hanging vertices, which carry the lumped masses ``vertex_mass`` (N,))."""
+    snap = run.snapshot()
+    dof = snap.vertex_used & ~snap.vertex_hanging
+    m, x, v = vertex_mass[dof].astype(np.float64), snap.x[dof].astype(np.float64), snap.v[dof].astype(np.float64)
+    gravity = np.asarray(run.scene.simulation.gravity, dtype=np.float64)
+    return dict(kinetic=0.5 * float(np.sum(m * np.sum(v * v, axis=1))),
+                elastic=strain_energy(run, snap.x, np.flatnonzero(snap.tet_active)),
+                gravitational=-float(np.sum(m * (x @ gravity))),
+                momentum=(m[:, None] * v).sum(axis=0), angular_momentum=(m[:, None] * np.cross(x, v)).sum(axis=0))
+
+
 def volume_mesh(run):
     """The active volume mesh as a meshio.Mesh: tetra (linear) or tetra10 (quadratic, VTK's node
     order), point data displacement and velocity (m, m/s), cell data level, material, Green

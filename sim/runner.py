@@ -14,6 +14,7 @@ from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
+from sim.output import energy_and_momentum
 from sim.simulator import Simulator, TimeStepping
 from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
@@ -33,6 +34,7 @@ class FrameStats:
     active_per_level: list
     hanging: int
     probes: dict = field(default_factory=dict)
+    energy: dict = field(default_factory=dict)   # sim.output.energy_and_momentum
 
     def row(self):
         """Flat dict for stats.csv."""
@@ -41,6 +43,12 @@ class FrameStats:
                    coarsenings=self.coarsenings, hanging=self.hanging)
         for level, n in enumerate(self.active_per_level):
             out[f"active_L{level}"] = n
+        if self.energy:
+            for name in ("kinetic", "elastic", "gravitational"):
+                out[f"{name}_energy_J"] = f"{self.energy[name]:.9e}"
+            for name in ("momentum", "angular_momentum"):
+                for axis, value in zip("xyz", self.energy[name]):
+                    out[f"{name}_{axis}"] = f"{value:.9e}"
         for name, d in self.probes.items():
             for axis, value in zip("xyz", d):
                 out[f"{name}_d{axis}"] = f"{value:.6e}"
@@ -215,7 +223,11 @@ class Run:
         stats = self.sim.stats()
         return FrameStats(self.frame, self.time, steps, self.current_dt(), seconds / max(steps, 1),
                           refinements, coarsenings, stats["active_per_level"], stats["hanging"],
-                          self.probe_displacements())
+                          self.probe_displacements(), self.energy_and_momentum())
+
+    def energy_and_momentum(self):
+        """The frame's energies and momenta (sim.output.energy_and_momentum), from the snapshot."""
+        return energy_and_momentum(self, self.sim.active.vertex_mass.to_numpy())
 
     def snapshot(self):
         """The state as of now, read from the device once per frame (sim.simulator.Snapshot)."""

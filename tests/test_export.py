@@ -173,8 +173,16 @@ def test_a_gmsh_tet_mesh_written_by_meshio_runs(tmp_path):
     init_taichi("cpu", "f32")   # main.py's start; this test may run alone
     run = sim.runner.Run(scene, cache_dir=None, log=lambda *_: None)
     assert np.allclose(run.tree.vertex_rest, vertices)
-    for _ in range(2):
-        run.check_health(run.advance_frame())
+    stats = run.advance_frame()
+    # free fall, before the ground: stats' momentum is M g t (symplectic Euler's velocity is
+    # exact under constant gravity), its kinetic energy M (g t)^2 / 2, and nothing is strained
+    mass, speed = 1000.0 * 0.2 ** 3, 9.81 * stats.time
+    assert stats.energy["momentum"] == pytest.approx([0.0, -mass * speed, 0.0], rel=1e-5, abs=1e-9)
+    assert stats.energy["kinetic"] == pytest.approx(0.5 * mass * speed ** 2, rel=1e-4)
+    assert stats.energy["elastic"] < 1e-6 * stats.energy["kinetic"]
+    assert set(stats.row()) >= {"kinetic_energy_J", "elastic_energy_J", "gravitational_energy_J",
+                                "momentum_y", "angular_momentum_z"}
+    run.check_health(run.advance_frame())
     mesh = volume_mesh(run)
     assert mesh.cells[0].type == "tetra" and len(mesh.cells[0].data) == len(tets)
     assert mesh.point_data["displacement"][:, 1].mean() < -1e-3, "the block does not fall"

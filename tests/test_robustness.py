@@ -460,6 +460,10 @@ def long_run(run, lift=0.0):
         assert_cut(run)
         kinetic, elastic, potential = energies(run)
         assert np.isfinite(kinetic + elastic + potential)
+        # stats.csv's energies (numpy, f64, from the frame's snapshot) are the kernels' (f32)
+        scale = abs(kinetic) + abs(elastic) + abs(potential)
+        for name, value in (("kinetic", kinetic), ("elastic", elastic), ("gravitational", potential)):
+            assert abs(stats.energy[name] - value) <= 1e-4 * scale, (name, stats.energy[name], value)
         rise = max(rise, kinetic + elastic + potential - E0)
         exchanged = max(exchanged, abs(potential - P0))
     final = kinetic + elastic + potential - E0

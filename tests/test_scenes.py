@@ -32,7 +32,7 @@ SMOKE = {
     "anisotropic_block": dict(frames=6),
     "anisotropic_block_rotated": dict(frames=6),
     "rubber_ball": dict(frames=8),    # first contact in frame 4 (thrown down from 0.2 m), rebound by frame 7
-    "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 4
+    "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 5
 }
 DEFAULT_SMOKE = dict(frames=3)
 
