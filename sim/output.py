@@ -16,12 +16,11 @@ import numpy as np
 from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients
 from sim.render import SurfaceFrame, color_by_level, color_by_material, color_by_scalar
 from sim.render.legend import level_legend, material_legend, strain_legend
-from sim.render.writer import interrupts_deferred
+from sim.render.writer import TEMP_PREFIX, interrupts_deferred
 
 EXPORT_KINDS = ("vtu", "ply")
 STATS_FILE = "stats.csv"
 SURFACE_FOLDER, VOLUME_FOLDER = "mesh", "volume"
-_TEMP_PREFIX = ".partial-"
 # VTK's 10-node tetrahedron numbers its edge nodes 01, 12, 02, 03, 13, 23 (after the corners);
 # the hierarchy's are 01, 02, 03, 12, 13, 23 (hierarchy.refine.TET_EDGES).
 VTK_QUADRATIC_TET_ORDER = np.array([0, 1, 2, 3, 4, 7, 5, 6, 8, 9])
@@ -81,10 +80,9 @@ def clear_run_files(out_dir):
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return
-    owned = [out_dir / STATS_FILE, out_dir / f"{out_dir.resolve().name}.pvd"]
-    owned += list((out_dir / SURFACE_FOLDER).glob("surface_*.ply")) + list((out_dir / SURFACE_FOLDER).glob(f"{_TEMP_PREFIX}*"))
-    owned += list((out_dir / VOLUME_FOLDER).glob("volume_*.vtu")) + list((out_dir / VOLUME_FOLDER).glob(f"{_TEMP_PREFIX}*"))
-    owned += list(out_dir.glob(f"{_TEMP_PREFIX}*.pvd"))
+    owned = [out_dir / STATS_FILE, out_dir / f"{out_dir.resolve().name}.pvd", *out_dir.glob(f"{TEMP_PREFIX}*.pvd")]
+    for folder, pattern in ((SURFACE_FOLDER, "surface_*.ply"), (VOLUME_FOLDER, "volume_*.vtu")):
+        owned += [*(out_dir / folder).glob(pattern), *(out_dir / folder).glob(f"{TEMP_PREFIX}*")]
     for path in owned:
         if path.is_file():
             path.unlink()
@@ -103,7 +101,7 @@ def _write_atomically(path, write):
     """``write(temp_path)`` then rename onto ``path``; an interrupt never leaves a partial file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temp = path.with_name(_TEMP_PREFIX + path.name)
+    temp = path.with_name(TEMP_PREFIX + path.name)
     with interrupts_deferred():
         try:
             write(temp)

@@ -12,6 +12,7 @@ processor the run is compared with a tolerance instead, and the test says so. Re
 deliberately, when a change is meant to alter results, with
 ``python tests/test_bitwise.py --record`` and say why in the commit.
 """
+import csv
 import dataclasses
 import hashlib
 import json
@@ -86,6 +87,7 @@ def test_default_cantilever_matches_the_recorded_reference(cantilever):
     snap = run.snapshot()
     ref = np.load(REFERENCE)
     ref_rows = json.loads(str(ref["rows"]))
+    rows = [{key: row[key] for key in ref_rows[0]} for row in rows]   # the columns it recorded (stats.csv grows)
     if str(ref["machine"]) == machine_signature():
         assert rows == ref_rows, next(f"frame {a['frame']}: {a} != {b}" for a, b in zip(rows, ref_rows) if a != b)
         assert np.array_equal(snap.x, ref["x"]), f"positions differ by up to {np.abs(snap.x - ref['x']).max():.3g} m"
@@ -126,6 +128,59 @@ def test_serial_steps_repeat_the_parallel_ones_bitwise(cantilever):
     assert sum(r["steps"] for r in rows_a) > 1000 and sum(r["refinements"] for r in rows_a) > 0   # it switched
     assert rows_a == rows_b
     assert np.array_equal(x_a, x_b) and np.array_equal(v_a, v_b)
+
+
+# A soft block dropped on the ground: contact, friction, refinement at the impact and
+# coarsening after it, adaptive quadratic elements; small enough for 100 frames in seconds.
+DROP_SCENE = """\
+from sim.materials import isotropic
+from sim.scene import Box, Levels, Scene, Simulation
+SCENE = Scene(
+    name="drop",
+    geometry=Box(cells=(2, 1, 1), size=(0.2, 0.1, 0.1), origin=(0.0, 0.03, 0.0)),
+    material=isotropic(E=2.0e4, nu=0.3, density=1000.0, shear_viscosity=0.5),
+    simulation=Simulation(frames=100, ground_height=0.0, ground_friction=0.4, initial_velocity=(0.6, -0.5, 0.0)),
+    levels=Levels(count=2, recovery_tol=0.05),
+)
+"""
+
+
+def test_thread_count_changes_no_bit(tmp_path):
+    """What is promised: on one machine and one build, a CPU run gives the same bits whatever
+    the thread count (sums are gathered in a fixed order, nothing depends on scheduling). Checked
+    with 1, 2 and 4 threads (TI_CPU_MAX_NUM_THREADS; 4 on 2 cores too), adaptive quadratic with
+    ground contact and friction, 100 frames: every stats.csv value and the last frame's volume
+    mesh (positions, velocities, levels) agree bitwise, and the run did switch and touch down."""
+    import subprocess
+
+    import meshio
+
+    scene = tmp_path / "drop.py"
+    scene.write_text(DROP_SCENE)
+    results = []
+    for threads in (1, 2, 4):
+        out = tmp_path / f"threads_{threads}"
+        env = dict(os.environ, TI_CPU_MAX_NUM_THREADS=str(threads))
+        done = subprocess.run([sys.executable, os.path.join(ROOT, "main.py"), str(scene), "--headless", "--renderer",
+                               "null", "--no-video", "--export", "vtu", "--out", str(out)],
+                              env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        with open(out / "stats.csv") as handle:
+            rows = [{k: v for k, v in row.items() if k != "step_ms"} for row in csv.DictReader(handle)]
+        last = meshio.read(out / "volume" / "volume_00100.vtu")
+        results.append((rows, last))
+    (rows, mesh), others = results[0], results[1:]
+    assert len(rows) == 100
+    assert sum(int(r["refinements"]) for r in rows) > 0 and sum(int(r["coarsenings"]) for r in rows) > 0, \
+        "the run never switched both ways: the test would not cover switching"
+    assert min(float(r["momentum_y"]) for r in rows) < 0 < max(float(r["momentum_y"]) for r in rows), \
+        "the block never bounced off the ground"
+    for threads, (other_rows, other_mesh) in zip((2, 4), others):
+        assert other_rows == rows, next(f"{threads} threads, frame {a['frame']}: {a} != {b}"
+                                        for a, b in zip(other_rows, rows) if a != b)
+        assert np.array_equal(other_mesh.points, mesh.points), threads
+        assert np.array_equal(other_mesh.point_data["velocity"], mesh.point_data["velocity"]), threads
+        assert np.array_equal(other_mesh.cell_data["level"][0], mesh.cell_data["level"][0]), threads
 
 
 def record():

@@ -492,6 +492,83 @@ def test_ten_thousand_adaptive_steps_keep_the_cut_and_bound_the_energy(body, req
     assert result["final"] < ENERGY_RISE, result
 
 
+def free_block(levels):
+    """A free, undamped 4 x 1 x 1 block (no gravity, ground or viscosity) given a sine bend of
+    2 cm with its cross sections turned with it (Euler-Bernoulli: u = -(y - y_c) v'(x)) and let
+    go: it vibrates mostly in its first bending mode, energy traded between kinetic and elastic.
+    (A bend without the turn is mostly shear, which rings at frequencies near the mesh's highest.)"""
+    from sim.materials import isotropic
+    from sim.runner import Run
+    from sim.scene import Box, Scene, Simulation
+
+    scene = Scene(name="free_block", geometry=Box(cells=(4, 1, 1), size=(1.0, 0.25, 0.25)),
+                  material=isotropic(E=1.0e6, nu=0.3, density=1000.0),
+                  simulation=Simulation(gravity=(0.0, 0.0, 0.0)), levels=levels)
+    run = Run(scene, cache_dir=None, log=lambda line: None)
+    X = run.tree.vertex_rest
+    amplitude = 0.02
+    turn = -(X[:, 1] - 0.125) * amplitude * np.pi * np.cos(np.pi * X[:, 0])
+    bend = amplitude * np.sin(np.pi * X[:, 0])
+    set_positions(run, (X + np.stack([turn, bend, 0 * bend], 1)).astype(np.float32))
+    return run
+
+
+UNDAMPED_BAND = 0.02   # |E(t) - E(0)| / E(0) of the shadow energy at every frame end, both sides
+UNDAMPED_DRIFT = 0.015  # mean over the last tenth of the frames minus the first tenth's, / E(0)
+
+
+# Measured (f32, 2 cores): one level (24 quadratic tets), 10,017 steps: shadow energy within
+# -1.65 .. +1.76 % of its start, drift -1.05 % (K + U alone: -2.6 .. +6.7 %); over 1 s the band
+# shrinks 4x when dt halves (an O(dt^2) error of the nonlinear terms) and is the same in f64.
+# Adaptive (all 24 refined at the first pass, then steady at 192 tets): the energy rises to
+# +26 % (drift +21 %), while a uniform level-1 run of the same body rises 3 % by frame 80:
+# not understood yet (issue 18's closing note), so that case is a strict xfail.
+@pytest.mark.parametrize("adaptive", [False, pytest.param(True, marks=pytest.mark.xfail(
+    strict=True, reason="energy rises 26 % over 10,000 steps after the first refinement (issue 18)"))],
+    ids=["one_level", "adaptive"])
+def test_undamped_energy_stays_in_a_band_without_drift(taichi_f32, adaptive):
+    """10,000 undamped steps: the total energy at every frame end lies within UNDAMPED_BAND of
+    its start on both sides (a dissipating run fails this as surely as a gaining one), and its
+    mean does not drift. Symplectic Euler keeps a shadow energy, so the error oscillates and
+    stays bounded; switching (adaptive) changes lumped masses, which the momentum correction
+    and the quadratic interpolant make nearly energy-neutral."""
+    from sim.scene import Levels
+
+    levels = Levels(count=2, recovery_tol=0.05) if adaptive else Levels(count=1)
+    run = free_block(levels)
+
+    def shadow_energy(energy):
+        """K + U + dt/2 v . f(x): what symplectic Euler (kick, then drift) conserves exactly for
+        a linear system; K + U alone swings by up to omega dt / 2 of each mode's energy between
+        frame ends (0.4 for the highest modes at dt_safety 0.4), which would hide a real drift."""
+        snap = run.snapshot()
+        dof = snap.vertex_used & ~snap.vertex_hanging
+        force = run.sim.constrained_forces()
+        work = float(np.sum(snap.v[dof].astype(np.float64) * force[dof]))
+        return energy["kinetic"] + energy["elastic"] + 0.5 * run.current_dt() * work
+
+    totals, naive, kinetic, switches = [], [], [], 0
+    E0 = shadow_energy(run.energy_and_momentum())
+    while run.step_count < LONG_STEPS:
+        stats = run.advance_frame()
+        run.check_health(stats)
+        switches += stats.refinements + stats.coarsenings
+        totals.append(shadow_energy(stats.energy))
+        naive.append(stats.energy["kinetic"] + stats.energy["elastic"])
+        kinetic.append(stats.energy["kinetic"])
+    print(f"K + U alone: {np.min(naive) / E0 - 1:+.2e} .. {np.max(naive) / E0 - 1:+.2e}")
+    relative = np.array(totals) / E0 - 1.0
+    tenth = max(1, len(relative) // 10)
+    drift = relative[-tenth:].mean() - relative[:tenth].mean()
+    print(f"{'adaptive' if adaptive else 'one level'}: E0 {E0:.4g} J, {run.step_count} steps, {switches} switches, "
+          f"band {relative.min():+.2e} .. {relative.max():+.2e}, drift {drift:+.2e}")
+    if adaptive:
+        assert switches > 0, "the adaptive run never switched: it tests nothing more than the other"
+    assert np.abs(relative).max() < UNDAMPED_BAND, (relative.min(), relative.max())
+    assert abs(drift) < UNDAMPED_DRIFT, drift
+    assert max(kinetic) > 0.3 * E0, "the block hardly moved: nothing was traded"
+
+
 # ------------------------------------------------------------------ 3. interrupts
 def wait_for(predicate, process, timeout, what):
     deadline = time.monotonic() + timeout

@@ -11,7 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 
 _FRAME = re.compile(r"frame_\d+\.png")
-_TEMP_PREFIX = ".partial-"  # temp files: same folder (so os.replace is atomic), hidden, easy to sweep
+TEMP_PREFIX = ".partial-"  # temp files: same folder (so os.replace is atomic), hidden, easy to sweep
 
 
 def _write_png(path, image):
@@ -70,7 +70,7 @@ class FrameWriter:
         self._finished = False
         self.video_path = None
         for entry in self.out_dir.iterdir():
-            stale = (_FRAME.fullmatch(entry.name) or entry.name.startswith(_TEMP_PREFIX)
+            stale = (_FRAME.fullmatch(entry.name) or entry.name.startswith(TEMP_PREFIX)
                      or entry.name in (f"{self.name}.mp4", f"{self.name}.gif"))
             if stale and entry.is_file():
                 entry.unlink()
@@ -79,7 +79,7 @@ class FrameWriter:
         """Write the next frame (an (H, W, 3) uint8 image, or floats in [0, 1]); returns its path."""
         image = _as_uint8_image(image)
         path = self.out_dir / f"frame_{len(self.frame_paths):05d}.png"
-        temp = self.out_dir / f"{_TEMP_PREFIX}{path.name}"
+        temp = self.out_dir / f"{TEMP_PREFIX}{path.name}"
         with interrupts_deferred():
             try:
                 _write_png(temp, image)
@@ -97,7 +97,7 @@ class FrameWriter:
             return self.video_path
         self._finished = True
         final = self.out_dir / f"{self.name}.mp4"
-        temp = self.out_dir / f"{_TEMP_PREFIX}{self.name}.mp4"
+        temp = self.out_dir / f"{TEMP_PREFIX}{self.name}.mp4"
         try:
             writer = imageio_v2.get_writer(temp, format="FFMPEG", fps=self.fps, codec="libx264",
                                            pixelformat="yuv420p", macro_block_size=1, quality=8)
@@ -111,7 +111,7 @@ class FrameWriter:
             temp.unlink(missing_ok=True)
             print(f"[render] MP4 encoding failed ({type(error).__name__}: {error}); writing a GIF instead")
             final = self.out_dir / f"{self.name}.gif"
-            temp = self.out_dir / f"{_TEMP_PREFIX}{self.name}.gif"
+            temp = self.out_dir / f"{TEMP_PREFIX}{self.name}.gif"
             try:
                 iio.imwrite(temp, [iio.imread(path)[:, :, :3] for path in self.frame_paths],
                             extension=".gif", duration=1000.0 / self.fps, loop=0)
