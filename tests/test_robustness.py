@@ -521,10 +521,14 @@ UNDAMPED_DRIFT = 0.015  # mean over the last tenth of the frames minus the first
 # -1.65 .. +1.76 % of its start, drift -1.05 % (K + U alone: -2.6 .. +6.7 %); over 1 s the band
 # shrinks 4x when dt halves (an O(dt^2) error of the nonlinear terms) and is the same in f64.
 # Adaptive (all 24 refined at the first pass, then steady at 192 tets): the energy rises to
-# +26 % (drift +21 %), while a uniform level-1 run of the same body rises 3 % by frame 80:
-# not understood yet (issue 18's closing note), so that case is a strict xfail.
+# +26 % (drift +21 %). Not the switching: a uniform level-1 run of the same body (f64) rises
+# too, +0.16 / +0.31 / +1.1 % of its shadow energy after 2,120 / 4,240 / 6,360 steps, and keeps
+# rising, while at dt_safety 0.2 it stays within 1.5e-4 over the same simulated time. A weak
+# instability of the 192-tet quadratic body at the default dt_safety 0.4, which the element
+# eigenvalue bound says is stable for the linearised system: open (issue 18's closing note),
+# so that case is a strict xfail.
 @pytest.mark.parametrize("adaptive", [False, pytest.param(True, marks=pytest.mark.xfail(
-    strict=True, reason="energy rises 26 % over 10,000 steps after the first refinement (issue 18)"))],
+    strict=True, reason="quadratic level 1 gains energy at dt_safety 0.4 (26 % over 10,000 steps; issue 18)"))],
     ids=["one_level", "adaptive"])
 def test_undamped_energy_stays_in_a_band_without_drift(taichi_f32, adaptive):
     """10,000 undamped steps: the total energy at every frame end lies within UNDAMPED_BAND of
