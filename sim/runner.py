@@ -14,7 +14,6 @@ from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
-from sim.output import energy_and_momentum
 from sim.simulator import Simulator, TimeStepping
 from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
@@ -130,7 +129,7 @@ class Run:
                              tree.level_tet_count[self.finest_allowed], levels.element)
         if self.cost.steps_high > MAX_STEPS:
             raise SceneError(
-                f"Simulation.frames: {sim_options.frames} frames ({self.cost.simulated:g} s simulated) at the "
+                f"Simulation.frames: {sim_options.frames} frames ({self.cost.simulated:.4g} s simulated) at the "
                 f"{time_stepping.dt_for(self.finest_allowed):.3g} s time step of level {self.finest_allowed} take "
                 f"{self.cost.steps_high:.3g} steps, over the limit of {MAX_STEPS:.0e}: simulate fewer frames, or use "
                 f"fewer Levels, a coarser mesh or a softer material")
@@ -227,6 +226,10 @@ class Run:
 
     def energy_and_momentum(self):
         """The frame's energies and momenta (sim.output.energy_and_momentum), from the snapshot."""
+        # imported here: sim.output brings the renderers' modules, which a Run does not need
+        # (importing them with sim.runner, as tests/conftest.py does, broke later GGUI renders)
+        from sim.output import energy_and_momentum
+
         return energy_and_momentum(self, self.sim.active.vertex_mass.to_numpy())
 
     def snapshot(self):
