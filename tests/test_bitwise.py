@@ -182,6 +182,49 @@ def test_thread_count_changes_no_bit(tmp_path):
         assert np.array_equal(other_mesh.cell_data["level"][0], mesh.cell_data["level"][0]), threads
 
 
+# A small cantilever: 4 x 1 x 1 cubes, two levels, adaptive quadratic, 20 frames of sagging.
+SMALL_CANTILEVER = """\
+from sim.materials import isotropic
+from sim.scene import Box, Levels, Scene, Simulation
+SCENE = Scene(
+    name="small_cantilever",
+    geometry=Box(cells=(4, 1, 1), size=(1.0, 0.25, 0.25)),
+    material=isotropic(E=5.0e5, nu=0.3, density=1000.0, shear_viscosity=2.0),
+    simulation=Simulation(frames=20, fixed=lambda X: X[:, 0] <= 1e-9),
+    levels=Levels(count=2),
+    probes={"tip": lambda X: X[:, 0] >= 1.0 - 1e-9},
+)
+"""
+# f32 against f64: round-off, amplified over the run's steps (measured 4.0e-7 here, the same
+# 23 refinements); the margin is for a switch decided a step apart on another machine.
+PRECISION_TIP_TOL = 1e-3   # of the largest tip deflection
+
+
+def test_f32_agrees_with_f64(tmp_path):
+    """The production path (f32) against f64, the physics tests' precision: the tip's deflection
+    over 20 frames agrees within PRECISION_TIP_TOL of its largest value, and both refine."""
+    import subprocess
+
+    scene = tmp_path / "small_cantilever.py"
+    scene.write_text(SMALL_CANTILEVER)
+    tips, refinements = {}, {}
+    for precision in ("f32", "f64"):
+        out = tmp_path / precision
+        done = subprocess.run([sys.executable, os.path.join(ROOT, "main.py"), str(scene), "--headless", "--renderer",
+                               "null", "--no-video", "--precision", precision, "--out", str(out)],
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        with open(out / "stats.csv") as handle:
+            rows = list(csv.DictReader(handle))
+        tips[precision] = np.array([float(r["tip_dy"]) for r in rows])
+        refinements[precision] = sum(int(r["refinements"]) for r in rows)
+    error = np.abs(tips["f32"] - tips["f64"]).max() / np.abs(tips["f64"]).max()
+    print(f"f32 against f64: tip differs by {error:.2e} of its largest deflection {np.abs(tips['f64']).max():.4f} m; "
+          f"refinements {refinements}")
+    assert np.abs(tips["f64"]).max() > 0.01 and refinements["f64"] > 0
+    assert error < PRECISION_TIP_TOL
+
+
 def record():
     ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
     sys.path.insert(0, ROOT)
