@@ -98,7 +98,10 @@ def iou(a, b):
 @pytest.fixture(scope="module")
 def taichi_cpu():
     import taichi as ti
-    ti.init(arch=ti.cpu, log_level=ti.WARN)  # the simulator's arch; GGUI needs only a Vulkan driver besides
+    # The simulator's arch; GGUI needs only a Vulkan driver besides. offline_cache=False: with
+    # the on-disk kernel cache, GGUI's images came out blank when f64 tests had run earlier in
+    # the process (tests/test_precompute.py, tests/test_quadratic.py; cause not found).
+    ti.init(arch=ti.cpu, log_level=ti.WARN, offline_cache=False)
     return ti
 
 
