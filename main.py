@@ -253,7 +253,7 @@ def main(argv=None):
             print_info(scene, scene_dir)
             return 0
         out_dir = args.out or default_out_dir(scene, args)
-        window = not (args.headless or not has_display())
+        window = not args.headless and has_display()
         if export_kinds(args) and window:   # checked before the set-up, which may take a while
             raise UserError("--export: meshes are written by headless runs only; add --headless")
         init_taichi(args.arch, args.precision, args.deterministic)
@@ -263,7 +263,7 @@ def main(argv=None):
         run = Run(scene, scene_dir)
         print(f"{scene.name}: {scene.simulation.frames} frames, {run.cost.describe()}")
         headless = not window
-        if headless:
+        if not window:
             run_headless(run, scene, args, out_dir)
         else:
             run_interactive(run, scene, max_frames=args.frames)

@@ -14,8 +14,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENES_DIR = os.path.join(ROOT, "scenes")
 
 
-# What --mesh reads (trimesh's surfaces, meshio's volume meshes): given as a scene, a mistake.
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off", ".msh", ".vtu", ".vtk", ".mesh")
+# Surface files trimesh reads for --mesh (hierarchy.mesh.TET_MESH_SUFFIXES are the volume ones):
+# given as a scene, a mistake.
+SURFACE_MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 
 
 class UserError(Exception):
@@ -63,13 +64,13 @@ def scene_mistake(error, path):
 def load_scene(path):
     """Run a scene file and return its SCENE, turning user mistakes into one-line UserErrors."""
     # Imported here: finding and listing scenes needs none of the simulator.
-    from hierarchy.mesh import MeshError
+    from hierarchy.mesh import TET_MESH_SUFFIXES, MeshError
     from sim.materials import MaterialError
     from sim.scene import Scene, SceneError, explain_type_error
 
     if not os.path.isfile(path):
         raise UserError(f"{path}: no such scene file (try: python main.py --list)")
-    if os.path.splitext(path)[1].lower() in MESH_SUFFIXES:
+    if os.path.splitext(path)[1].lower() in SURFACE_MESH_SUFFIXES + TET_MESH_SUFFIXES:
         raise UserError(f"{path}: this is a mesh, not a scene; use --mesh: "
                         f"python main.py scenes/mesh_drop.py --mesh {path}")
     for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project and scenes/_root

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients
+from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients, quadrature
+from precompute.fem import determinant
+from precompute.voigt import tensor_from_voigt, voigt_from_tensor
 from sim.render import SurfaceFrame, color_by_level, color_by_material, color_by_scalar
 from sim.render.legend import level_legend, material_legend, strain_legend
 from sim.render.writer import TEMP_PREFIX, interrupts_deferred
@@ -136,25 +138,36 @@ def von_mises(sigma):
     return np.sqrt(1.5 * np.einsum("...ij,...ij->...", deviator, deviator))
 
 
+def _shape_gradients(run, tets, quadrature_points):
+    """Node indices (A, n) of the tets ``tets`` and their shape gradients (A, Q, n, 3) with the
+    weights (A, Q), m^3: at the element's own quadrature points, or at its centre alone (weight V)."""
+    tree = run.tree
+    nodes = tree.tet_nodes[tets] if tree.quadratic else tree.tet_vertices[tets]
+    if quadrature_points:
+        G, weights = quadrature(tree.vertex_rest[tree.tet_vertices[tets]], tree.quadratic)
+        return nodes, G, weights
+    Dm_inv = tree.tet_Dm_inv[tets]
+    G = quadratic_shape_gradients(Dm_inv, np.full(4, 0.25)) if tree.quadratic else barycentric_gradients(Dm_inv)
+    return nodes, G[:, None], tree.tet_rest_volume[tets][:, None]
+
+
+def _deformation(run, x, tets, quadrature_points):
+    """F (A, Q, 3, 3), Green strain E (A, Q, 3, 3) and the weights (A, Q) of the tets ``tets``."""
+    nodes, G, weights = _shape_gradients(run, tets, quadrature_points)
+    F = np.einsum("ani,aqnj->aqij", x[nodes].astype(np.float64), G)
+    return F, 0.5 * (np.swapaxes(F, -1, -2) @ F - np.eye(3)), weights
+
+
 def centre_strain_and_stress(run, x, tets):
     """Green strain E (A, 3, 3) and Cauchy stress (A, 3, 3), Pa, at the centre of the tets
     ``tets`` (indices into the tree) for positions x (N, 3): F from the element's own shape
     functions (linear, or quadratic at barycentric 1/4), elastic StVK stress S = C e(E), the
     tet's own (for coarse tets, precomputed) C, sigma = F S F^T / det F."""
-    tree = run.tree
-    Dm_inv = tree.tet_Dm_inv[tets]
-    if tree.quadratic:
-        gradients, nodes = quadratic_shape_gradients(Dm_inv, np.full(4, 0.25)), tree.tet_nodes[tets]
-    else:
-        gradients, nodes = barycentric_gradients(Dm_inv), tree.tet_vertices[tets]
-    F = np.einsum("ani,anj->aij", x[nodes].astype(np.float64), gradients)
-    E = 0.5 * (np.einsum("aki,akj->aij", F, F) - np.eye(3))
-    e = np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 2, 2], 2 * E[:, 1, 2], 2 * E[:, 0, 2], 2 * E[:, 0, 1]], axis=1)
-    s = np.einsum("aij,aj->ai", run.precompute.tet_C[tets], e)
-    S = np.stack([np.stack([s[:, 0], s[:, 5], s[:, 4]], 1), np.stack([s[:, 5], s[:, 1], s[:, 3]], 1),
-                  np.stack([s[:, 4], s[:, 3], s[:, 2]], 1)], axis=1)
-    J = np.linalg.det(F)
-    sigma = np.einsum("aij,ajk,alk->ail", F, S, F) / np.where(np.abs(J) > 1e-12, J, 1e-12)[:, None, None]
+    F, E, _ = _deformation(run, x, tets, quadrature_points=False)
+    F, E = F[:, 0], E[:, 0]
+    S = tensor_from_voigt(np.einsum("aij,aj->ai", run.precompute.tet_C[tets], voigt_from_tensor(E, engineering=True)))
+    J = determinant(F)
+    sigma = F @ S @ np.swapaxes(F, -1, -2) / np.where(np.abs(J) > 1e-12, J, 1e-12)[:, None, None]
     return E, sigma
 
 
@@ -162,16 +175,10 @@ def strain_energy(run, x, tets):
     """StVK strain energy (J) of the tets ``tets`` at positions x (N, 3): 1/2 e(E) . C e(E)
     integrated by the element's own rule (one point for linear tets, the 4-point rule for
     quadratic ones), with each tet's own (for coarse tets, precomputed) C."""
-    from hierarchy.shape import quadrature
-
-    tree = run.tree
     if len(tets) == 0:
         return 0.0
-    G, weights = quadrature(tree.vertex_rest[tree.tet_vertices[tets]], tree.quadratic)
-    nodes = tree.tet_nodes[tets] if tree.quadratic else tree.tet_vertices[tets]
-    F = np.einsum("ani,aqnj->aqij", x[nodes].astype(np.float64), G)
-    E = 0.5 * (np.einsum("aqki,aqkj->aqij", F, F) - np.eye(3))
-    e = np.stack([E[..., 0, 0], E[..., 1, 1], E[..., 2, 2], 2 * E[..., 1, 2], 2 * E[..., 0, 2], 2 * E[..., 0, 1]], -1)
+    _, E, weights = _deformation(run, x, tets, quadrature_points=True)
+    e = voigt_from_tensor(E, engineering=True)
     density = 0.5 * np.einsum("aqi,aij,aqj->aq", e, run.precompute.tet_C[tets], e)
     return float(np.sum(density * weights))
 
@@ -202,7 +209,7 @@ def volume_mesh(run):
     nodes = tree.tet_nodes[active][:, VTK_QUADRATIC_TET_ORDER] if tree.quadratic else tree.tet_vertices[active]
     used, local = np.unique(nodes, return_inverse=True)
     E, sigma = centre_strain_and_stress(run, snap.x, active)
-    strain = np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 2, 2], E[:, 0, 1], E[:, 1, 2], E[:, 0, 2]], axis=1)
+    strain = E[:, [0, 1, 2, 0, 1, 0], [0, 1, 2, 1, 2, 2]]   # VTK's order, tensor shears
     cell_type = "tetra10" if tree.quadratic else "tetra"
     return meshio.Mesh(
         snap.x[used].astype(np.float64), [(cell_type, local.reshape(nodes.shape).astype(np.int64))],

@@ -55,10 +55,10 @@ def text_lines(legend):
 
 def draw_legend(image, legend):
     """``image`` (H, W, 3) uint8 with ``legend`` drawn in a translucent panel at its top left."""
-    from PIL import Image, ImageDraw, ImageFont
-
     if legend is None:
         return image
+    from PIL import Image, ImageDraw, ImageFont
+
     height, width = image.shape[:2]
     rows = [legend.title] + [label for label, _ in legend.swatches]
     size = int(np.clip(height / 34, MIN_FONT_PX, 40))   # font px: 16 at 540 px high
