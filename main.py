@@ -42,6 +42,9 @@ def parse_args(argv):
     p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
     p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
+    p.add_argument("--static", action="store_true",
+                   help="relax to the equilibrium instead of stepping in time (Simulation.static): writes the "
+                        "rest shape and the equilibrium as frames 0 and 1")
     p.add_argument("--deterministic", action="store_true",
                    help="one CPU thread (runs repeat bitwise with any thread count; this also makes step "
                         "timings independent of the thread scheduler)")
@@ -92,6 +95,8 @@ def apply_overrides(scene, args):
         levels = dataclasses.replace(levels, **changes)
         if args.frames is not None:
             simulation = dataclasses.replace(simulation, frames=args.frames)
+        if args.static:
+            simulation = dataclasses.replace(simulation, static=True)
         if args.color:
             render = dataclasses.replace(render, color_by=args.color)
         render = dataclasses.replace(render, **{k: v for k, v in dict(edges=args.edges, legend=args.legend).items()
@@ -180,8 +185,15 @@ def run_headless(run, scene, args, out_dir):
             frames.write(image)
         for writer in mesh_writers:   # frame 0: the rest shape, as the first PNG
             writer.write(run)
-        for _ in range(scene.simulation.frames):
-            stats = run.advance_frame()
+        frame_count = 1 if scene.simulation.static else scene.simulation.frames   # static: the equilibrium
+        for _ in range(frame_count):
+            if scene.simulation.static:
+                stats, result = run.solve_static()
+                print(f"{scene.name}: static solve {'converged' if result.converged else 'did NOT converge'} in "
+                      f"{result.steps} steps, residual {result.residual:.2e} of the forces acting "
+                      f"(Simulation.static_tol {scene.simulation.static_tol:g})")
+            else:
+                stats = run.advance_frame()
             run.check_health(stats)
             frame_step_seconds.append(stats.step_seconds)
             steps += stats.steps
@@ -191,7 +203,7 @@ def run_headless(run, scene, args, out_dir):
                 frames.write(image)
             for writer in mesh_writers:
                 writer.write(run)
-            progress(stats.frame, scene.simulation.frames, stats)
+            progress(stats.frame, frame_count, stats)
     finally:
         sys.stderr.write("\n")
         stats_writer.close()
@@ -214,7 +226,10 @@ def run_interactive(run, scene, max_frames=None):
         paused = False
 
         def step_frame(self):
-            run.check_health(run.advance_frame())
+            if not scene.simulation.static:
+                run.check_health(run.advance_frame())
+            elif run.frame == 0:   # a static scene shows its equilibrium once found
+                run.check_health(run.solve_static()[0])
 
         def reset(self):
             run.reset()

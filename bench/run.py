@@ -57,7 +57,7 @@ def make_run(scene):
         run.step(run.current_dt())
     if run.adaptive:  # compile the switch kernels even when no switch happened yet,
         run.sim.switcher.compile(run.sim.switching)
-        run.sim.advance_parallel(run.current_dt())   # and both step paths: the active count may cross
+        run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
         run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
     run.sim.stats()
     run.probe_displacements()

@@ -12,6 +12,7 @@ import taichi as ti
 
 from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
+from sim.colliders import held_components
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
 from sim.simulator import Simulator, TimeStepping
@@ -34,6 +35,8 @@ class FrameStats:
     hanging: int
     probes: dict = field(default_factory=dict)
     energy: dict = field(default_factory=dict)   # sim.output.energy_and_momentum
+    collider_forces: dict = field(default_factory=dict)   # {name: (3,) N}, mean over the frame
+    static_residual: float | None = None   # a static solve's |residual force| / |forces acting|
 
     def row(self):
         """Flat dict for stats.csv."""
@@ -51,6 +54,11 @@ class FrameStats:
         for name, d in self.probes.items():
             for axis, value in zip("xyz", d):
                 out[f"{name}_d{axis}"] = f"{value:.6e}"
+        if self.static_residual is not None:
+            out["static_residual"] = f"{self.static_residual:.3e}"
+        for name, force in self.collider_forces.items():
+            for axis, value in zip("xyz", force):
+                out[f"{name}_force_{axis}"] = f"{value:.6e}"
         return out
 
 
@@ -136,8 +144,8 @@ class Run:
         switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
-                             ground_height=sim_options.ground_height,
-                             ground_friction=sim_options.ground_friction,
+                             colliders=sim_options.colliders(scene.colliders),
+                             held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
                              time_stepping=time_stepping)
@@ -219,10 +227,29 @@ class Run:
         ti.sync()
         seconds = time.perf_counter() - start
         self.frame += 1
+        return self._frame_stats(steps, seconds, refinements, coarsenings)
+
+    def _frame_stats(self, steps, seconds, refinements, coarsenings):
         stats = self.sim.stats()
         return FrameStats(self.frame, self.time, steps, self.current_dt(), seconds / max(steps, 1),
                           refinements, coarsenings, stats["active_per_level"], stats["hanging"],
-                          self.probe_displacements(), self.energy_and_momentum())
+                          self.probe_displacements(), self.energy_and_momentum(), self.sim.contact.forces())
+
+    def solve_static(self, tol=None, max_steps=None):
+        """Relax to the equilibrium under gravity, loads and the colliders as they stand at the
+        current time (Simulator.solve_static), as one frame: returns (FrameStats, StaticResult).
+        tol: Simulation.static_tol unless given; max_steps: sim.timestep.MAX_STEPS unless given.
+        The frame's collider forces are those of the last steps, the equilibrium's."""
+        self._snapshot = None
+        tol = self.scene.simulation.static_tol if tol is None else tol
+        ti.sync()
+        start = time.perf_counter()
+        result = self.sim.solve_static(tol, int(MAX_STEPS if max_steps is None else max_steps))
+        ti.sync()
+        self.frame += 1
+        frame = self._frame_stats(result.steps, time.perf_counter() - start, result.refined, result.coarsened)
+        frame.static_residual = result.residual
+        return frame, result
 
     def energy_and_momentum(self):
         """The frame's energies and momenta (sim.output.energy_and_momentum), from the snapshot."""

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
+from sim.colliders import COLLIDER_CLASSES, GROUND_NAME, BoxCollider, PlaneCollider, SphereCollider  # noqa: F401
 from sim.materials import Material
 
 
@@ -169,8 +170,15 @@ class Simulation:
     dt_safety: fraction of the CFL limit used when dt is None;
     gravity: m/s^2; velocity_damping: mass-proportional damping, 1/s;
     fixed: ``fixed(rest positions (N, 3)) -> (N,) bool``, vertices held in place (None: free body);
-    ground_height: y of a ground plane (m) or None; ground_friction: 0 (slip) .. 1 (stick);
-    initial_velocity: m/s, applied to every vertex.
+    fixed_components: ((predicate, "xz"), ...): the named displacement components of the vertices
+        a predicate selects stay zero (symmetry planes, rollers);
+    ground_height: y of a ground plane (m) or None, a PlaneCollider named "ground";
+    ground_friction: its Coulomb friction coefficient mu (>= 0: 0 slips, tan(slope) sticks);
+    initial_velocity: m/s, applied to every vertex;
+    static: relax to the equilibrium instead of stepping in time (dynamic relaxation with kinetic
+        damping; ``Run.solve_static``): the run writes the rest shape and the equilibrium;
+    static_tol: the equilibrium is reached when the residual force is this fraction of the
+        forces acting (sim.static).
     """
     frames: int = 120
     frame_time: float = 1.0 / 30.0
@@ -182,6 +190,9 @@ class Simulation:
     ground_height: float | None = None
     ground_friction: float = 0.5
     initial_velocity: tuple = (0.0, 0.0, 0.0)
+    fixed_components: tuple = ()
+    static: bool = False
+    static_tol: float = 1e-3
 
     def __post_init__(self):
         _require(lambda: int(self.frames) == self.frames and self.frames >= 1, "Simulation.frames",
@@ -200,7 +211,18 @@ class Simulation:
         _require(lambda: self.velocity_damping >= 0, "Simulation.velocity_damping", "must be non-negative (1/s)")
         _require(lambda: self.fixed is None or callable(self.fixed), "Simulation.fixed",
                  "a function of rest positions or None expected")
-        _require(lambda: 0 <= self.ground_friction <= 1, "Simulation.ground_friction", "must lie in [0, 1]")
+        _require(lambda: np.isfinite(self.ground_friction) and self.ground_friction >= 0, "Simulation.ground_friction",
+                 f"a non-negative Coulomb friction coefficient expected, got {self.ground_friction}")
+        _require(lambda: isinstance(self.fixed_components, (tuple, list)), "Simulation.fixed_components",
+                 "a tuple of (predicate, components such as 'xz') pairs expected")
+        _require(lambda: isinstance(self.static, bool), "Simulation.static", f"True or False expected, got {self.static!r}")
+        _require(lambda: 0 < self.static_tol < 1, "Simulation.static_tol", f"must lie in (0, 1), got {self.static_tol}")
+
+    def colliders(self, scene_colliders=()):
+        """The scene's colliders, with the ground plane first when ground_height is set."""
+        ground = () if self.ground_height is None else (
+            PlaneCollider(name=GROUND_NAME, motion=(0.0, float(self.ground_height), 0.0), mu=float(self.ground_friction)),)
+        return ground + tuple(scene_colliders)
 
 
 ELEMENTS = ("linear", "quadratic")
@@ -307,7 +329,9 @@ class Scene:
     name: output folder name; description: one line for ``main.py --list``;
     geometry: Box, Sphere, MeshFile or TetMesh; material: a Material or Regions;
     probes: {name: predicate(rest positions (N, 3)) -> (N,) bool}; the mean displacement
-        of the level-0 vertices selected is recorded every frame (m).
+        of the level-0 vertices selected is recorded every frame (m);
+    colliders: SphereCollider, BoxCollider and PlaneCollider (sim.colliders) the body touches;
+        the force on each goes to stats.csv as <name>_force_x, _y, _z.
     """
     name: str
     description: str = ""
@@ -317,6 +341,7 @@ class Scene:
     levels: Levels = field(default_factory=Levels)
     render: Render = field(default_factory=Render)
     probes: dict = field(default_factory=dict)
+    colliders: tuple = ()
 
     def __post_init__(self):
         _require(lambda: bool(re.fullmatch(r"[A-Za-z0-9_\-]+", str(self.name))), "Scene.name",
@@ -337,6 +362,11 @@ class Scene:
                      f"(limit {MEMORY_LIMIT_BYTES / 2 ** 30:.0f} GiB); use fewer cells")
         for probe, predicate in self.probes.items():
             _require(lambda: callable(predicate), f"Scene.probes[{probe!r}]", "a function of rest positions expected")
+        _require(lambda: all(isinstance(c, COLLIDER_CLASSES) for c in self.colliders), "Scene.colliders",
+                 "a tuple of SphereCollider, BoxCollider and PlaneCollider expected")
+        names = [c.name for c in self.simulation.colliders(self.colliders)]
+        _require(lambda: len(set(names)) == len(names), "Scene.colliders",
+                 f"names must differ (they prefix stats.csv columns; the ground plane is {GROUND_NAME!r}), got {names}")
 
     @property
     def materials(self):
@@ -344,7 +374,7 @@ class Scene:
         return self.material.materials if isinstance(self.material, Regions) else (self.material,)
 
 
-SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene)
+SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene) + COLLIDER_CLASSES
 
 
 def _scene_functions():

@@ -7,7 +7,7 @@ The parts, each in its own module:
   sim.active_set  ActiveSet: lists, CSR, hanging vertices, lumped masses
   sim.forces      ElementForces: the force pass
   sim.switching   LevelSwitcher: paper 5's refine and coarsen marks
-  sim.contact     GroundPlane: contact and boundary conditions
+  sim.contact     Contact: colliders (the ground among them) and held components
 ``Simulator._step`` reads as the table of contents of one step; ``advance_to`` takes the steps
 between switching passes, several a launch on the CPU when the active set is small.
 """
@@ -20,7 +20,7 @@ import numpy as np
 import taichi as ti
 
 from sim.active_set import ActiveSet, Count
-from sim.contact import GroundPlane
+from sim.contact import PATH_CAPACITY, Contact
 from sim.elements import LinearTet, QuadraticTet
 from sim.forces import ElementForces
 from sim.model import Model
@@ -77,19 +77,35 @@ class Snapshot:
         return self.vertex_used | self.vertex_hanging
 
 
+# Steps a static solve goes on without lowering its residual by a tenth before it gives up.
+STALL_STEPS = 5000
+
+
+@dataclass(frozen=True)
+class StaticResult:
+    """How a static solve ended: steps taken; residual: |residual force| / |forces acting|;
+    refined, coarsened: tets switched by its passes."""
+    steps: int
+    residual: float
+    converged: bool
+    refined: int = 0
+    coarsened: int = 0
+
+
 @ti.data_oriented
 class Simulator:
     """One body stepped by kernels over all levels of its tree.
 
     tree: hierarchy.tree.Hierarchy; constants: sim.model.Constants; tet_density: (T,) kg/m^3;
-    fixed: (N,) bool; gravity (3,) m/s^2; damping: mass-proportional, 1/s; ground_height: m
-    or None; ground_friction in [0, 1]; initial_velocity (3,) m/s; switching:
+    fixed: (N,) bool; gravity (3,) m/s^2; damping: mass-proportional, 1/s; colliders: a sequence
+    of sim.colliders' colliders (the ground is a PlaneCollider); held: (N, 3) bool displacement
+    components held at rest, or None; initial_velocity (3,) m/s; switching:
     sim.switching.SwitchingOptions, or None for a run that never switches; switch_interval:
     steps between switching passes; time_stepping: TimeStepping (needed by ``step`` only).
     """
 
     def __init__(self, tree, constants, tet_density, fixed, gravity=(0.0, -9.81, 0.0), damping=0.0,
-                 ground_height=None, ground_friction=0.5, initial_velocity=(0.0, 0.0, 0.0),
+                 colliders=(), held=None, initial_velocity=(0.0, 0.0, 0.0),
                  switching=None, switch_interval=1, time_stepping=None):
         self.tree = tree
         self.model = Model(tree, constants, tet_density, fixed)
@@ -99,7 +115,7 @@ class Simulator:
         self.active = ActiveSet(self.model, self.state, self.element)
         self.forces = ElementForces(self.model, self.active, self.element)
         self.switcher = LevelSwitcher(self.model, self.state, self.active, self.element)
-        self.ground = GroundPlane(ground_height, ground_friction)
+        self.contact = Contact(self.model, colliders, held)
         self.damping = float(damping)
         self.gravity = ti.Vector.field(3, float, ())             # m/s^2, a field so tests can change it
         self.gravity[None] = list(gravity)
@@ -110,6 +126,10 @@ class Simulator:
         self.step_count = 0
         self.finest_active_level = 0
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
+        # the static solve's scratch: velocities before a step; sums of residual^2, acting^2, kinetic energy
+        self.velocity_before = ti.Vector.field(3, float, self.model.vertex_count)
+        self.relax_sums = ti.field(float, 3)
+        self.previous_kinetic = ti.field(float, ())
         self.active_count = 0
         # the serial path only on the CPU: on a GPU it would run on one thread
         self.serial_max_active = serial_max_active() if ti.lang.impl.current_cfg().arch == ti.cpu else 0
@@ -169,47 +189,118 @@ class Simulator:
         """``count`` steps of symplectic Euler of the active set with one dt (s), no switching
         pass: one serial launch for all of them on the CPU when the active set is small,
         else one parallel launch a step (advance_parallel)."""
+        if self.contact.moving:   # the moving colliders' path, PATH_CAPACITY steps a launch
+            done = 0
+            while done < count:
+                batch = min(count - done, PATH_CAPACITY)
+                self.contact.place(self.time + done * dt, dt, batch)
+                self._launch(dt, batch)
+                done += batch
+        else:
+            self._launch(dt, count)
+        self.contact.impulse_time += dt * count
+
+    def _launch(self, dt, count):
         if self._serial():
             self.advance_serial(dt, count)
         else:
-            for _ in range(count):
-                self.advance_parallel(dt)
+            for step in range(count):
+                self.advance_parallel(dt, step)
 
     def _serial(self):
         return 0 < self.active_count <= self.serial_max_active
 
     @ti.kernel
-    def advance_parallel(self, dt: float):
+    def advance_parallel(self, dt: float, step: ti.i32):
         """One step in one kernel launch (each launch costs ~60 us here, and each of its
         loops a thread-pool hand-off). Hanging vertices are put back on their masters last,
-        so positions read between steps are crack-free."""
-        self._step(dt)
+        so positions read between steps are crack-free. step: its index in the colliders' path."""
+        self._step(dt, step)
 
     @ti.kernel
     def advance_serial(self, dt: float, count: ti.i32):
         """``count`` steps of ``advance_parallel`` in one launch, on one thread: the same
         arithmetic in the same order (tests/test_bitwise.py), without the per-launch cost."""
         ti.loop_config(serialize=True)
-        for _ in range(count):
-            self._step(dt)
+        for step in range(count):
+            self._step(dt, step)
 
     @ti.func
-    def _step(self, dt):
+    def _step(self, dt, step):
         self.forces.compute()                        # strain, stress, nodal forces of active tets
         self.active.gather_to_masters(self.forces.f)  # forces on hanging vertices go to their masters
-        self._integrate(dt)                          # free vertices, then contact
+        self._integrate(dt, step)                    # free vertices, then contact
         self.active.resolve_hanging()                # hanging vertices follow their masters
 
     @ti.func
-    def _integrate(self, dt):
+    def _integrate(self, dt, step):
         for k in range(self.active.counts[Count.FREE]):
             i = self.active.free_list[k]
-            v = self.state.v[i] + dt * (self.forces.f[i] / self.active.vertex_mass[i] + self.gravity[None])
+            mass = self.active.vertex_mass[i]
+            v = self.state.v[i] + dt * (self.forces.f[i] / mass + self.gravity[None])
             v /= 1.0 + dt * self.damping
             x = self.state.x[i] + dt * v
-            x, v = self.ground.project(x, v)
+            x, v = self.contact.apply(i, mass, x, v, self.state.x[i], dt, step)
             self.state.v[i] = v
             self.state.x[i] = x
+
+    # ------------------------------------------------------------ statics
+    def solve_static(self, tol, max_steps, stall_steps=STALL_STEPS, check_every=16):
+        """Relax to the equilibrium with the colliders where they are at self.time, standing
+        still: dynamic relaxation, the time steps of the dynamics with kinetic damping (every
+        velocity zeroed when the kinetic energy passes a peak), switching passes as due.
+        Converged when |residual force| <= tol x |forces acting| (2-norms over the free
+        vertices; residual: elastic + gravity + contact force; acting: elastic and gravity).
+        It gives up after max_steps, or stall_steps without a tenth off the residual (in f32
+        rounding puts a floor of about 1e-2 under it for small strains: use f64 for tight tols).
+        The contact impulses of the last check_every steps remain to be read as forces.
+        Returns StaticResult(steps, residual ratio, converged)."""
+        self.contact.place(self.time)
+        self.previous_kinetic[None] = math.inf
+        steps, ratio, refined, coarsened = 0, math.inf, 0, 0
+        best, best_at = math.inf, 0
+        while steps < max_steps and steps - best_at < stall_steps:
+            self.contact.forces()   # the forces of the last check_every steps are what is left
+            for _ in range(check_every):
+                switched = self._pass_if_due()
+                refined += switched.refined
+                coarsened += switched.coarsened
+                self.relax_step(self.time_stepping.dt_for(self.finest_active_level))
+                self.step_count += 1
+            self.contact.impulse_time += check_every * self.time_stepping.dt_for(self.finest_active_level)
+            steps += check_every
+            residual, acting, _ = self.relax_sums.to_numpy()
+            ratio = math.sqrt(residual / acting) if acting > 0 else 0.0
+            if ratio <= tol:
+                break
+            if ratio < 0.9 * best:
+                best, best_at = ratio, steps
+        return StaticResult(steps, ratio, ratio <= tol, refined, coarsened)
+
+    @ti.kernel
+    def relax_step(self, dt: float):
+        """One step of the dynamics, its residual force and kinetic energy summed in
+        relax_sums, then kinetic damping: past a peak of kinetic energy, all velocities zero."""
+        for k in range(self.active.counts[Count.FREE]):
+            i = self.active.free_list[k]
+            self.velocity_before[i] = self.state.v[i]
+        self._step(dt, 0)
+        self.relax_sums.fill(0.0)
+        for k in range(self.active.counts[Count.FREE]):
+            i = self.active.free_list[k]
+            mass = self.active.vertex_mass[i]
+            v = self.state.v[i]
+            residual = mass * (v - self.velocity_before[i]) / dt
+            weight = mass * self.gravity[None]
+            self.relax_sums[0] += residual.dot(residual)
+            self.relax_sums[1] += self.forces.f[i].dot(self.forces.f[i]) + weight.dot(weight)
+            self.relax_sums[2] += 0.5 * mass * v.dot(v)
+        past_peak = self.relax_sums[2] < self.previous_kinetic[None]
+        self.previous_kinetic[None] = 0.0 if past_peak else self.relax_sums[2]
+        for k in range(self.active.counts[Count.FREE]):
+            if past_peak:
+                self.state.v[self.active.free_list[k]] = ti.Vector([0.0, 0.0, 0.0])
+        self.active.resolve_hanging()
 
     def switch_levels(self, options=None):
         """One pass of paper 5 (with the run's options unless given); returns a SwitchResult."""
@@ -223,6 +314,7 @@ class Simulator:
         """Rest shape, initial velocity, every tet of ``level`` active, clocks at zero."""
         self.state.reset(level)
         self.switcher.reset()
+        self.contact.reset()
         self._rebuilt()
         self.time = 0.0
         self.step_count = 0

@@ -122,7 +122,7 @@ def random_simulation(rng):
                                  lambda X: np.ones(3, dtype=bool),          # wrong shape
                                  "x <= 0"]),
         ground_height=lambda: maybe_bad(rng, lambda: pick(rng, [None, 0.0, -1.0]), [NAN, INF, "0"]),
-        ground_friction=lambda: maybe_bad(rng, lambda: float(rng.uniform(0, 1)), [-0.1, 1.5, NAN]),
+        ground_friction=lambda: maybe_bad(rng, lambda: float(rng.uniform(0, 1.5)), [-0.1, INF, NAN]),
         initial_velocity=lambda: maybe_bad(rng, lambda: tuple(rng.normal(size=3)), [(NAN, 0, 0), (1, 2), 3.0]),
     )
     return Simulation(**{name: make() for name, make in fields.items()})
