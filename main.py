@@ -237,6 +237,13 @@ def run_interactive(run, scene, max_frames=None):
         def surface_frame(self, color_by, edges):
             return surface_frame(run, color_by, edges)
 
+        def pickable(self):
+            indices = run.pickable_vertices()
+            return indices, run.snapshot().x[indices]
+
+        def pull(self, vertex, target):
+            run.pull(vertex, target)
+
     run_window(App(), scene.render, scene.simulation.ground_height, max_frames=max_frames)
 
 
@@ -275,7 +282,7 @@ def main(argv=None):
         from sim.runner import Run
         if args.plot_precompute is not None:
             return plot_precompute(scene, scene_dir, args.plot_precompute, out_dir)
-        run = Run(scene, scene_dir)
+        run = Run(scene, scene_dir, poke=window)   # the window's mouse can pull the body
         print(f"{scene.name}: {scene.simulation.frames} frames, {run.cost.describe()}")
         headless = not window
         if not window:

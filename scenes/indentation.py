@@ -27,8 +27,10 @@ SCENE = Scene(
     name="indentation",
     description="rigid sphere pressed into a soft block and released: refinement under the contact only",
     geometry=Box(cells=(4, 2, 4), size=(WIDTH, DEPTH, WIDTH), origin=(-WIDTH / 2, -DEPTH, -WIDTH / 2)),
-    material=isotropic(E=1.0e5, nu=0.3, density=300.0, shear_viscosity=2.0, name="foam"),
-    simulation=Simulation(frames=60, fixed=lambda X: X[:, 1] <= -DEPTH + 1e-9),   # glued to a base
+    material=isotropic(E=1.0e5, nu=0.3, density=300.0, shear_viscosity=20.0, name="foam"),   # damped, as foam is
+    # Glued to a base. Without gravity: let go unloaded, the block would settle under its weight in a
+    # wave that strains (and refines) all of it, where this scene is about the contact's strain alone.
+    simulation=Simulation(frames=75, gravity=(0.0, 0.0, 0.0), fixed=lambda X: X[:, 1] <= -DEPTH + 1e-9),
     colliders=(SphereCollider(name="tool", radius=RADIUS, motion=sphere_centre, mu=0.0),),
     levels=Levels(count=3),
     render=Render(camera_position=(0.9, 0.75, 1.25), camera_lookat=(0.0, -0.15, 0.0), edges=True),

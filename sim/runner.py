@@ -104,9 +104,10 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
 
 
 class Run:
-    """One scene, ready to step. mode and levels come from scene.levels."""
+    """One scene, ready to step. mode and levels come from scene.levels; poke: the body can be
+    pulled by a spring on one vertex (``pull``: the interactive window's mouse)."""
 
-    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
+    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print, poke=False):
         self.scene = scene
         self.log = log
         levels = scene.levels
@@ -148,7 +149,7 @@ class Run:
                              held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
-                             time_stepping=time_stepping)
+                             time_stepping=time_stepping, loads=poke)
         self.fixed = fixed
         self.wave_speed = materials.max_wave_speed
         self.inverted_frames = 0
@@ -328,6 +329,44 @@ class Run:
         x = self.snapshot().x
         rest = self.tree.vertex_rest
         return {name: (x[ids] - rest[ids]).mean(axis=0) for name, ids in self.probe_vertices.items()}
+
+    # ------------------------------------------------------------ the poke
+    POKE_FREQUENCY = 1.0   # Hz: the spring's, with the whole body's mass on it, critically damped
+    POKE_FORCE_LIMIT = 3.0   # the spring's force at most this many times the body's weight under 1 g
+    POKE_REACH = 0.2   # of the body's diagonal: the spring holds the free vertices this near the grabbed one
+
+    def pickable_vertices(self):
+        """Indices of the vertices a poke may grab: level-0 corners in use (never hanging, kept at every level)."""
+        snap = self.snapshot()
+        return np.flatnonzero((self.tree.vertex_level == 0) & snap.vertex_used & ~self.fixed)
+
+    def pull(self, vertex, target):
+        """Until the next call, a spring from ``vertex`` to ``target`` (3,) m pulls the body (None:
+        let go). It holds the free vertices within POKE_REACH of the body's size (a point force
+        on one node would tear its elements), spread by mass; its stiffness gives the whole
+        body a POKE_FREQUENCY oscillation on it, its damping is critical, and its force is
+        capped at POKE_FORCE_LIMIT x the body's weight."""
+        force = np.zeros((self.tree.vertex_count, 3))
+        if vertex is not None:
+            snap = self.snapshot()
+            mass = self.sim.active.vertex_mass.to_numpy().astype(np.float64)
+            rest = self.tree.vertex_rest
+            reach = self.POKE_REACH * np.linalg.norm(np.ptp(rest, axis=0))
+            held = (snap.vertex_used & ~snap.vertex_hanging & ~self.fixed
+                    & (np.linalg.norm(rest - rest[vertex], axis=1) <= reach))
+            held[vertex] = True
+            share = mass * held / (mass * held).sum()
+            body = float(mass.sum())
+            stiffness = body * (2 * np.pi * self.POKE_FREQUENCY) ** 2
+            velocity = share @ snap.v
+            pull = stiffness * (np.asarray(target, dtype=np.float64) - snap.x[vertex]) \
+                - 2 * np.sqrt(stiffness * body) * velocity
+            limit = self.POKE_FORCE_LIMIT * body * 9.81
+            length = np.linalg.norm(pull)
+            if length > limit:
+                pull *= limit / length
+            force = share[:, None] * pull[None, :]
+        self.sim.external_force.from_numpy(self.sim.model.as_real(force))
 
     # ------------------------------------------------------------ what a viewer needs
     def surface(self, embedded=True):

@@ -99,14 +99,15 @@ class Simulator:
     tree: hierarchy.tree.Hierarchy; constants: sim.model.Constants; tet_density: (T,) kg/m^3;
     fixed: (N,) bool; gravity (3,) m/s^2; damping: mass-proportional, 1/s; colliders: a sequence
     of sim.colliders' colliders (the ground is a PlaneCollider); held: (N, 3) bool displacement
-    components held at rest, or None; initial_velocity (3,) m/s; switching:
+    components held at rest, or None; loads: whether external_force (N, 3) N, a force per vertex
+    the host sets (the window's poke), is applied; initial_velocity (3,) m/s; switching:
     sim.switching.SwitchingOptions, or None for a run that never switches; switch_interval:
     steps between switching passes; time_stepping: TimeStepping (needed by ``step`` only).
     """
 
     def __init__(self, tree, constants, tet_density, fixed, gravity=(0.0, -9.81, 0.0), damping=0.0,
                  colliders=(), held=None, initial_velocity=(0.0, 0.0, 0.0),
-                 switching=None, switch_interval=1, time_stepping=None):
+                 switching=None, switch_interval=1, time_stepping=None, loads=False):
         self.tree = tree
         self.model = Model(tree, constants, tet_density, fixed)
         self.state = State(self.model, initial_velocity)
@@ -117,6 +118,8 @@ class Simulator:
         self.switcher = LevelSwitcher(self.model, self.state, self.active, self.element)
         self.contact = Contact(self.model, colliders, held)
         self.damping = float(damping)
+        self.loads = bool(loads)
+        self.external_force = ti.Vector.field(3, float, self.model.vertex_count if self.loads else 1)
         self.gravity = ti.Vector.field(3, float, ())             # m/s^2, a field so tests can change it
         self.gravity[None] = list(gravity)
         self.switching = switching
@@ -237,7 +240,10 @@ class Simulator:
         for k in range(self.active.counts[Count.FREE]):
             i = self.active.free_list[k]
             mass = self.active.vertex_mass[i]
-            v = self.state.v[i] + dt * (self.forces.f[i] / mass + self.gravity[None])
+            f = self.forces.f[i]
+            if ti.static(self.loads):
+                f += self.external_force[i]
+            v = self.state.v[i] + dt * (f / mass + self.gravity[None])
             v /= 1.0 + dt * self.damping
             x = self.state.x[i] + dt * v
             x, v = self.contact.apply(i, mass, x, v, self.state.x[i], dt, step)

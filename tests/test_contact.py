@@ -19,7 +19,7 @@ import taichi as ti
 from hierarchy.mesh import box_mesh, orient_positive
 from sim.materials import isotropic
 from sim.runner import Run
-from sim.scene import Box, Levels, Scene, Simulation, SphereCollider, TetMesh
+from sim.scene import Box, Levels, PlaneCollider, Scene, Simulation, SphereCollider, TetMesh
 
 G = 9.81
 MU = 0.5
@@ -30,6 +30,7 @@ STIFF_DAMPED = isotropic(E=1.0e7, nu=0.3, density=1000.0, shear_viscosity=2000.0
 BALL_RADIUS = 0.1
 FAR = (0.0, 100.0, 0.0)         # where a collider that takes no part waits
 ball_path = {"centre": lambda t: FAR}   # the ball's motion, set by each test
+floor_point = {"at": (0.0, 0.0, 0.0)}    # a point on the floor plane, set by each test
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -39,12 +40,15 @@ def taichi():
 
 @pytest.fixture(scope="module")
 def block():
-    """A 2 x 2 x 2-cube block (48 linear tets) on the ground (mu = 0.5), and a ball that moves."""
+    """A 2 x 2 x 2-cube block (48 linear tets) on a floor plane (mu = 0.5), and a ball. Both are
+    moved by the tests (the floor's normal is set in its field: the ball's motion makes the
+    contact upload both colliders' positions from their motions every launch)."""
     scene = Scene(name="block", geometry=Box(cells=(2, 2, 2), size=(SIDE, SIDE, SIDE)), material=STIFF_DAMPED,
-                  simulation=Simulation(frames=1, ground_height=0.0, ground_friction=MU),
+                  simulation=Simulation(frames=1),
                   levels=Levels(count=1, element="linear", mode="uniform"),
-                  colliders=(SphereCollider(name="ball", radius=BALL_RADIUS, motion=lambda t: ball_path["centre"](t)),))
-    return Run(scene, ".", cache_dir=None, log=lambda *a: None)
+                  colliders=(PlaneCollider(name="floor", motion=lambda t: floor_point["at"], mu=MU),
+                             SphereCollider(name="ball", radius=BALL_RADIUS, motion=lambda t: ball_path["centre"](t))))
+    return Run(scene, ".", cache_dir=None, log=lambda *a: None, poke=True)
 
 
 def start(run, ground_normal=(0.0, 1.0, 0.0), ground_point=(0.0, 0.0, 0.0), gravity=(0.0, -G, 0.0),
@@ -52,10 +56,10 @@ def start(run, ground_normal=(0.0, 1.0, 0.0), ground_point=(0.0, 0.0, 0.0), grav
     """Reset the shared block: the ground plane through ground_point with ground_normal, the block
     rotated rigidly (no strain) by ``rotation`` about the origin, moving at ``velocity``."""
     ball_path["centre"] = ball
+    floor_point["at"] = ground_point
     run.reset()
     contact = run.sim.contact
     contact.size[0] = list(np.asarray(ground_normal) / np.linalg.norm(ground_normal))
-    contact.path_position[0, 0] = list(ground_point)
     run.sim.gravity[None] = list(gravity)
     rest = run.tree.vertex_rest
     run.set_positions(rest @ rotation.T)
@@ -74,11 +78,11 @@ def test_a_resting_block_pushes_on_the_ground_with_its_weight(block):
     frame, result = block.solve_static(tol=1e-6, max_steps=50_000)
     assert result.converged, result
     weight = float(block.sim.active.vertex_mass.to_numpy().sum()) * G
-    force = frame.collider_forces["ground"]
+    force = frame.collider_forces["floor"]
     assert abs(force[1] + weight) <= 0.01 * weight, f"ground force {force} N, weight {weight:.4f} N"
     assert np.all(np.abs(force[[0, 2]]) <= 1e-3 * weight), f"sideways force {force}"
     y = block.snapshot().x[:, 1]
-    assert y.min() >= -1e-9, f"a node {-y.min():.2e} m inside the ground"
+    assert y.min() >= -1e-9, f"a node {-y.min():.2e} m inside the floor"
 
 
 def rotation_z(angle):
@@ -159,7 +163,28 @@ def test_no_node_ends_a_step_inside_a_moving_sphere(block):
     middle = np.argmin(np.linalg.norm(block.tree.vertex_rest - [SIDE / 2, SIDE, SIDE / 2], axis=1))
     assert block.snapshot().x[middle, 1] < SIDE - 0.01, "the ball never pressed into the block"
     assert worst <= 1e-9, f"a node {worst:.2e} m inside the ball"
-    assert block.snapshot().x[:, 1].min() >= -1e-9, "pushed into the ground"
+    assert block.snapshot().x[:, 1].min() >= -1e-9, "pushed into the floor"
+
+
+def test_the_pokes_spring_force_is_what_the_body_receives(undamped):
+    block = undamped
+    start(block, ground_point=(0.0, -100.0, 0.0), gravity=(0.0, 0.0, 0.0))
+    corner = int(block.pickable_vertices()[-1])
+    mass = float(block.sim.active.vertex_mass.to_numpy().sum())
+    block.pull(corner, block.tree.vertex_rest[corner] + [0.0, 0.001, 0.0])   # 1 mm up: a gentle pull
+    force = block.sim.external_force.to_numpy()
+    stiffness = mass * (2 * math.pi * Run.POKE_FREQUENCY) ** 2
+    assert np.allclose(force.sum(axis=0), [0.0, 0.001 * stiffness, 0.0], rtol=1e-9, atol=1e-12), force.sum(axis=0)
+    assert 1 < np.count_nonzero(force[:, 1]) < block.tree.vertex_count, "not spread over the grabbed corner's neighbours"
+    block.advance_to(0.01)
+    momentum = (block.sim.active.vertex_mass.to_numpy()[:, None] * block.snapshot().v).sum(axis=0)
+    expected = force.sum(axis=0) * block.time
+    assert np.allclose(momentum, expected, rtol=1e-9, atol=1e-12), f"momentum {momentum}, F t {expected}"
+    block.pull(corner, block.tree.vertex_rest[corner] + [0.0, 100.0, 0.0])   # far away: the force is capped
+    capped = np.linalg.norm(block.sim.external_force.to_numpy().sum(axis=0))
+    assert np.isclose(capped, Run.POKE_FORCE_LIMIT * mass * 9.81), capped
+    block.pull(None, None)
+    assert not block.sim.external_force.to_numpy().any(), "let go, yet a force remains"
 
 
 # ---------------------------------------------------------------- Hertz

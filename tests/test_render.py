@@ -499,6 +499,24 @@ def test_window_controls():
     assert np.isclose(turned[1], home.position[1] * 0.9) and not np.isclose(turned[0], 0.0)
 
 
+def test_window_poke_picks_the_nearest_vertex_under_the_cursor():
+    from sim.render.camera import Camera
+    from sim.render.ggui import WindowControls
+    controls = WindowControls(Camera((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 45.0, RESOLUTION), "level")
+    assert controls.press("g") is None and controls.poke
+    # two points on the ray through the window's centre, one off it
+    points = np.array([[0.0, 0.0, -0.5], [0.0, 0.0, 0.5], [0.4, 0.3, 0.0]])
+    assert controls.pick(points, (0.5, 0.5)) == 1, "not the one nearest the camera"
+    pixels, _ = controls.camera().project(points[2:])
+    cursor = (pixels[0, 0] / RESOLUTION[0], 1 - pixels[0, 1] / RESOLUTION[1])
+    assert controls.pick(points, cursor) == 2
+    assert controls.pick(points, (0.05, 0.95)) is None, "picked with nothing near the cursor"
+    # dragging moves the target in the plane through the picked point, facing the camera
+    assert np.allclose(controls.target(points[2], cursor), points[2])
+    moved = controls.target(points[2], (cursor[0], cursor[1] + 0.1))
+    assert np.isclose(moved[2], points[2][2]) and moved[1] > points[2][1] + 0.05 and np.isclose(moved[0], points[2][0])
+
+
 WINDOW_SCRIPT = textwrap.dedent("""
     import types
     import numpy as np, taichi as ti

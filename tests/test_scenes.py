@@ -33,6 +33,7 @@ SMOKE = {
     "anisotropic_block_rotated": dict(frames=6),
     "rubber_ball": dict(frames=8),    # first contact in frame 4 (thrown down from 0.2 m), rebound by frame 7
     "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 5
+    "indentation": dict(frames=8),    # the sphere touches in frame 3, presses 1 cm in by frame 8
 }
 DEFAULT_SMOKE = dict(frames=3)
 

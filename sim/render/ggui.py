@@ -187,12 +187,14 @@ class WindowControls:
     """Key and mouse state of the interactive window, apart from GGUI so it can be tested alone.
 
     Keys: space pause, n single step, r reset, c cycle colouring, e element edges on/off,
-    p screenshot, Esc close, = / + / Up zoom in, - / Down zoom out, Left / Right turn; right
-    mouse drag orbits.
+    g poke on/off, p screenshot, Esc close, = / + / Up zoom in, - / Down zoom out, Left / Right
+    turn; right mouse drag orbits; with poke on, left drag pulls the body by the surface corner
+    under the cursor with a spring (sim.runner.Run.pull).
     """
-    HELP = ("controls: right-drag orbit, =/- or Up/Down zoom, Left/Right turn, space pause, n step, "
-            "r reset, c colouring, e edges, p screenshot, Esc close")
+    HELP = ("controls: right-drag orbit, g poke (then left-drag pulls the body), =/- or Up/Down zoom, "
+            "Left/Right turn, space pause, n step, r reset, c colouring, e edges, p screenshot, Esc close")
     ZOOM_STEP = 0.9  # distance factor per zoom key press
+    PICK_RADIUS = 0.04  # of the window height: how near the cursor a vertex must be to be grabbed
 
     def __init__(self, camera, color_by="level", edges=False):
         self.home = camera
@@ -201,6 +203,7 @@ class WindowControls:
         self.yaw = 0.0  # rad
         self.pitch = 0.0  # rad
         self.zoom = 1.0
+        self.poke = False
 
     def press(self, key):
         """Apply a key; returns the action the loop must carry out ("pause", "step", "reset",
@@ -215,6 +218,8 @@ class WindowControls:
             self.color_by = COLORINGS[(COLORINGS.index(self.color_by) + 1) % len(COLORINGS)]
         elif key == "e":
             self.edges = not self.edges
+        elif key == "g":
+            self.poke = not self.poke
         elif key in ("=", "+", ti.ui.UP):
             self.zoom *= self.ZOOM_STEP
         elif key in ("-", ti.ui.DOWN):
@@ -232,6 +237,30 @@ class WindowControls:
     def camera(self):
         return orbit(self.home, self.yaw, self.pitch, self.zoom)
 
+    def pick(self, points, cursor):
+        """Index into ``points`` (K, 3) m of the one nearest the camera among those within
+        PICK_RADIUS of the cursor (x, y in window fractions, y up) on screen; None if none."""
+        camera = self.camera()
+        pixels, depth = camera.project(points)
+        width, height = camera.resolution
+        at = np.array([cursor[0] * width, (1 - cursor[1]) * height])
+        near = (np.linalg.norm(pixels - at, axis=1) <= self.PICK_RADIUS * height) & (depth > 0)
+        if not near.any():
+            return None
+        candidates = np.flatnonzero(near)
+        return int(candidates[np.argmin(depth[candidates])])
+
+    def target(self, anchor, cursor):
+        """The point under the cursor on the plane through ``anchor`` (3,) m facing the camera."""
+        camera = self.camera()
+        right, up, forward = camera.basis()
+        width, height = camera.resolution
+        half = np.tan(np.radians(camera.fov) / 2)
+        ray = forward + (2 * cursor[0] - 1) * half * width / height * right + (2 * cursor[1] - 1) * half * up
+        position = np.asarray(camera.position, dtype=np.float64)
+        reach = np.dot(np.asarray(anchor) - position, forward) / np.dot(ray, forward)
+        return position + reach * ray
+
 
 def _screenshot_path():
     index = 0
@@ -244,7 +273,8 @@ def run_window(app, render, ground_height=None, max_frames=None, color_by=None, 
     """Show ``app`` in an interactive GGUI window until Esc, closing it, or ``max_frames`` frames.
 
     app: any object with step_frame(), reset(), surface_frame(color_by, edges) -> SurfaceFrame
-    and a boolean attribute ``paused``. Returns the number of frames shown.
+    and a boolean attribute ``paused``; for the poke also pickable() -> (indices (K,), positions
+    (K, 3) m) and pull(vertex index or None, target (3,) m). Returns the number of frames shown.
     """
     viewer = GGUIViewer(render, ground_height, show_window=True, title=title)
     controls = WindowControls(viewer.camera, color_by or render.color_by, render.edges)
@@ -252,6 +282,8 @@ def run_window(app, render, ground_height=None, max_frames=None, color_by=None, 
     window = viewer.window
     frames = 0
     last_cursor = None
+    grabbed = None   # (vertex index, the plane's anchor) while the left button pulls
+    can_poke = hasattr(app, "pull")
     try:
         while window.running:
             step_once = screenshot = close = False
@@ -273,6 +305,17 @@ def run_window(app, render, ground_height=None, max_frames=None, color_by=None, 
             if window.is_pressed(ti.ui.RMB) and last_cursor is not None:
                 controls.drag(cursor[0] - last_cursor[0], cursor[1] - last_cursor[1])
             last_cursor = cursor
+            if can_poke:
+                if controls.poke and window.is_pressed(ti.ui.LMB):
+                    if grabbed is None:
+                        indices, positions = app.pickable()
+                        picked = controls.pick(positions, cursor) if len(indices) else None
+                        grabbed = None if picked is None else (indices[picked], positions[picked])
+                    if grabbed is not None:
+                        app.pull(grabbed[0], controls.target(grabbed[1], cursor))
+                elif grabbed is not None:
+                    grabbed = None
+                    app.pull(None, None)
             if not app.paused or step_once:
                 app.step_frame()
             frame = app.surface_frame(controls.color_by, controls.edges)
