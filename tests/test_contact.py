@@ -166,8 +166,9 @@ def test_no_node_ends_a_step_inside_a_moving_sphere(block):
     assert block.snapshot().x[:, 1].min() >= -1e-9, "pushed into the floor"
 
 
-def test_the_pokes_spring_force_is_what_the_body_receives(undamped):
+def test_the_pokes_spring_force_is_what_the_body_receives(undamped, monkeypatch):
     block = undamped
+    monkeypatch.setattr(Run, "POKE_REACH", 0.5)   # on this small block: the corner and its neighbours
     start(block, ground_point=(0.0, -100.0, 0.0), gravity=(0.0, 0.0, 0.0))
     corner = int(block.pickable_vertices()[-1])
     mass = float(block.sim.active.vertex_mass.to_numpy().sum())

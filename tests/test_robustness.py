@@ -59,7 +59,7 @@ if os.environ.get("ROBUST_CACHE_DIR"):  # the precompute cache in the test's fol
     import sim.runner
 
     sim.runner.prepare_body.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print)
-    plain_init.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print)
+    plain_init.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print, False)   # scene_dir, cache_dir, log, poke
 
 
 def init(self, *args, **kwargs):
