@@ -288,8 +288,22 @@ def check_anisotropic_block(t):
     assert probe_y(t, "tip").min() < -1e-3, "the anisotropic block's tip did not sag"
 
 
+def check_indentation(t):
+    """The sphere presses the top face down by about its depth, and no node is inside it."""
+    tool = t.scene.colliders[0]
+    last = t.frames[-1]
+    centre = tool.position(last.time)
+    depth = -(centre[1] - tool.radius)   # of the sphere's bottom below the top face, m
+    assert depth > 0.005, f"the sphere is only {depth:.4f} m in by frame {len(t.frames)}"
+    pressed = probe_y(t, "under_tool")[-1]
+    assert -depth - 1e-6 <= pressed < -0.2 * depth, f"the top under the sphere moved {pressed:.4f} m, the sphere is {depth:.4f} m in"
+    inside = tool.radius - np.linalg.norm(last.x[last.dof] - centre, axis=1).min()
+    assert inside <= 1e-6, f"a node {inside:.2e} m inside the sphere"
+
+
 PHYSICS = {
     "cantilever": check_cantilever,
+    "indentation": check_indentation,
     "rubber_ball": check_rubber_ball,
     "mesh_drop": check_mesh_drop,
     "stiff_soft_block": check_stiff_soft_block,
