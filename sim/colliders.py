@@ -65,27 +65,31 @@ class _Collider:
 
     def position(self, t):
         """The collider's position (3,) m at time t (s); SceneError when the motion gives no finite one."""
-        return self._evaluate(self.motion, t, "motion", "position (3,) m")
+        return _evaluate(self, self.motion, t, "motion", "position (3,) m")
 
     def velocity_at(self, t, dt):
         """The collider's velocity (3,) m/s over the step that ends at t (s)."""
         if self.velocity is not None:
-            return self._evaluate(self.velocity, t, "velocity", "velocity (3,) m/s")
+            return _evaluate(self, self.velocity, t, "velocity", "velocity (3,) m/s")
         if not self.moving:
             return np.zeros(3)
         return (self.position(t) - self.position(t - dt)) / dt
 
-    def _evaluate(self, value, t, field_name, what):
-        label = f"{type(self).__name__} {self.name!r}.{field_name}"
-        try:
-            result = value(t) if callable(value) else value
-            vector = _vector3(result)
-        except Exception as error:   # the scene's function raised, or returned no 3-vector
-            raise _scene_error(f"{label}: at t = {t:.4g} s did not give a {what}: "
-                                f"{type(error).__name__}: {error}") from None
-        if not np.all(np.isfinite(vector)):
-            raise _scene_error(f"{label}: at t = {t:.4g} s gave {vector.tolist()}, not finite")
-        return vector
+
+
+def _evaluate(owner, value, t, field_name, what):
+    """``value`` (a 3-vector, or a function of time) at time t as a finite (3,) array; a
+    SceneError naming ``owner``'s field when the scene's function fails or gives no finite one."""
+    label = f"{type(owner).__name__} {owner.name!r}.{field_name}"
+    try:
+        result = value(t) if callable(value) else value
+        vector = _vector3(result)
+    except Exception as error:   # the scene's function raised, or returned no 3-vector
+        raise _scene_error(f"{label}: at t = {t:.4g} s did not give a {what}: "
+                           f"{type(error).__name__}: {error}") from None
+    if not np.all(np.isfinite(vector)):
+        raise _scene_error(f"{label}: at t = {t:.4g} s gave {vector.tolist()}, not finite")
+    return vector
 
 
 @dataclass(frozen=True)
@@ -155,3 +159,33 @@ def held_components(fixed_components, rest_positions):
         for axis in components:
             held[mask, AXES.index(axis)] = True
     return held
+
+
+@dataclass(frozen=True)
+class PointLoad:
+    """A force on the body: ``force`` (3,) N, or a function of time t (s) returning one, shared
+    equally by the level-0 vertices ``where(rest positions (N, 3)) -> (N,) bool`` selects (corners
+    of the coarsest tets: in use at every level). A function is evaluated once per frame (and per
+    static solve) and held over the frame's steps."""
+    name: str = "load"
+    where: Callable = None
+    force: object = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        label = f"PointLoad {self.name!r}"
+        _check(lambda: callable(self.where), f"{label}.where", "a function of rest positions returning (N,) bool expected")
+        _check(lambda: callable(self.force) or _finite3(self.force), f"{label}.force",
+               f"a force (3,) in N or a function of time t (s) returning one expected, got {self.force!r}")
+        self.at(0.0)
+
+    def at(self, t):
+        """The total force (3,) N at time t (s)."""
+        return _evaluate(self, self.force, t, "force", "force (3,) N")
+
+    def vertices(self, level0_rest):
+        """Indices of the level-0 vertices it acts on; SceneError if none."""
+        mask = np.asarray(self.where(level0_rest), dtype=bool).reshape(-1)
+        _check(lambda: mask.shape == (len(level0_rest),), f"PointLoad {self.name!r}.where",
+               f"must return one bool per vertex, got shape {mask.shape}")
+        _check(lambda: mask.any(), f"PointLoad {self.name!r}.where", "selects no level-0 vertex")
+        return np.flatnonzero(mask)

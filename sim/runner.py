@@ -149,7 +149,10 @@ class Run:
                              held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
-                             time_stepping=time_stepping, loads=poke)
+                             time_stepping=time_stepping, loads=poke or bool(sim_options.loads))
+        level0 = tree.vertex_rest[:tree.level_vertex_start[1]]
+        self.loads = [(load, load.vertices(level0)) for load in sim_options.loads]
+        self._poke_force = np.zeros((tree.vertex_count, 3))
         self.fixed = fixed
         self.wave_speed = materials.max_wave_speed
         self.inverted_frames = 0
@@ -187,6 +190,9 @@ class Run:
     def reset(self):
         start = self.scene.levels.start_level if self.adaptive else self.uniform_level
         self.sim.reset(min(start, self.finest_allowed))
+        if self.sim.loads:
+            self._poke_force[:] = 0.0
+            self._upload_external_forces()
         self.frame = 0
         self.inverted_frames = 0
         self._snapshot = None
@@ -221,6 +227,8 @@ class Run:
     def advance_frame(self):
         """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
         frame_end = (self.frame + 1) * self.scene.simulation.frame_time
+        if self.loads:
+            self._upload_external_forces()   # the loads at the frame's start, held over its steps
         ti.sync()
         start = time.perf_counter()
         steps, switched = self.advance_to(frame_end)
@@ -243,6 +251,8 @@ class Run:
         The frame's collider forces are those of the last steps, the equilibrium's."""
         self._snapshot = None
         tol = self.scene.simulation.static_tol if tol is None else tol
+        if self.loads:
+            self._upload_external_forces()
         ti.sync()
         start = time.perf_counter()
         result = self.sim.solve_static(tol, int(MAX_STEPS if max_steps is None else max_steps))
@@ -346,7 +356,8 @@ class Run:
         on one node would tear its elements), spread by mass; its stiffness gives the whole
         body a POKE_FREQUENCY oscillation on it, its damping is critical, and its force is
         capped at POKE_FORCE_LIMIT x the body's weight."""
-        force = np.zeros((self.tree.vertex_count, 3))
+        force = self._poke_force
+        force[:] = 0.0
         if vertex is not None:
             snap = self.snapshot()
             mass = self.sim.active.vertex_mass.to_numpy().astype(np.float64)
@@ -365,7 +376,14 @@ class Run:
             length = np.linalg.norm(pull)
             if length > limit:
                 pull *= limit / length
-            force = share[:, None] * pull[None, :]
+            force[:] = share[:, None] * pull[None, :]
+        self._upload_external_forces()
+
+    def _upload_external_forces(self):
+        """The point loads at the current time plus the poke's spring, as the step's external forces."""
+        force = self._poke_force.copy()
+        for load, vertices in self.loads:
+            force[vertices] += load.at(self.time) / len(vertices)
         self.sim.external_force.from_numpy(self.sim.model.as_real(force))
 
     # ------------------------------------------------------------ what a viewer needs

@@ -14,7 +14,8 @@ from typing import Callable
 import numpy as np
 
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
-from sim.colliders import COLLIDER_CLASSES, GROUND_NAME, BoxCollider, PlaneCollider, SphereCollider  # noqa: F401
+from sim.colliders import (COLLIDER_CLASSES, GROUND_NAME, BoxCollider, PlaneCollider, PointLoad,  # noqa: F401
+                           SphereCollider)
 from sim.materials import Material
 
 
@@ -172,6 +173,7 @@ class Simulation:
     fixed: ``fixed(rest positions (N, 3)) -> (N,) bool``, vertices held in place (None: free body);
     fixed_components: ((predicate, "xz"), ...): the named displacement components of the vertices
         a predicate selects stay zero (symmetry planes, rollers);
+    loads: PointLoad(name, where, force) forces (N) on vertex sets, constant or functions of time;
     ground_height: y of a ground plane (m) or None, a PlaneCollider named "ground";
     ground_friction: its Coulomb friction coefficient mu (>= 0: 0 slips, tan(slope) sticks);
     initial_velocity: m/s, applied to every vertex;
@@ -191,6 +193,7 @@ class Simulation:
     ground_friction: float = 0.5
     initial_velocity: tuple = (0.0, 0.0, 0.0)
     fixed_components: tuple = ()
+    loads: tuple = ()
     static: bool = False
     static_tol: float = 1e-3
 
@@ -215,6 +218,8 @@ class Simulation:
                  f"a non-negative Coulomb friction coefficient expected, got {self.ground_friction}")
         _require(lambda: isinstance(self.fixed_components, (tuple, list)), "Simulation.fixed_components",
                  "a tuple of (predicate, components such as 'xz') pairs expected")
+        _require(lambda: all(isinstance(load, PointLoad) for load in self.loads), "Simulation.loads",
+                 "a tuple of PointLoad expected")
         _require(lambda: isinstance(self.static, bool), "Simulation.static", f"True or False expected, got {self.static!r}")
         _require(lambda: 0 < self.static_tol < 1, "Simulation.static_tol", f"must lie in (0, 1), got {self.static_tol}")
 
@@ -374,7 +379,7 @@ class Scene:
         return self.material.materials if isinstance(self.material, Regions) else (self.material,)
 
 
-SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene) + COLLIDER_CLASSES
+SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene, PointLoad) + COLLIDER_CLASSES
 
 
 def _scene_functions():

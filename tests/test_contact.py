@@ -19,7 +19,7 @@ import taichi as ti
 from hierarchy.mesh import box_mesh, orient_positive
 from sim.materials import isotropic
 from sim.runner import Run
-from sim.scene import Box, Levels, PlaneCollider, Scene, Simulation, SphereCollider, TetMesh
+from sim.scene import Box, Levels, PlaneCollider, PointLoad, Scene, Simulation, SphereCollider, TetMesh
 
 G = 9.81
 MU = 0.5
@@ -186,6 +186,21 @@ def test_the_pokes_spring_force_is_what_the_body_receives(undamped, monkeypatch)
     assert np.isclose(capped, Run.POKE_FORCE_LIMIT * mass * 9.81), capped
     block.pull(None, None)
     assert not block.sim.external_force.to_numpy().any(), "let go, yet a force remains"
+
+
+def test_a_point_load_adds_to_the_grounds_reaction():
+    # a 5 N push down on the top face's level-0 corners, and a 2 N sideways one the friction holds
+    load = PointLoad(name="press", where=lambda X: X[:, 1] >= SIDE - 1e-9, force=lambda t: (2.0, -5.0, 0.0))
+    scene = Scene(name="loaded", geometry=Box(cells=(1, 1, 1), size=(SIDE, SIDE, SIDE)), material=STIFF_DAMPED,
+                  simulation=Simulation(frames=1, ground_height=0.0, ground_friction=MU, loads=(load,)),
+                  levels=Levels(count=1, element="linear", mode="uniform"))
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    frame, result = run.solve_static(tol=1e-6, max_steps=50_000)
+    assert result.converged, result
+    weight = float(run.sim.active.vertex_mass.to_numpy().sum()) * G
+    expected = np.array([2.0, -5.0 - weight, 0.0])
+    force = frame.collider_forces["ground"]
+    assert np.allclose(force, expected, rtol=0, atol=0.01 * np.linalg.norm(expected)), f"ground force {force}, expected {expected}"
 
 
 # ---------------------------------------------------------------- Hertz

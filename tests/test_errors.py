@@ -128,6 +128,10 @@ CASES = {
     "fixed_components_bad_axis": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, "
                                                   "fixed_components=((lambda X: X[:, 2] <= 1e-9, 'w'),))"),
                                   ["Simulation.fixed_components[0]", "x, y, z"]),
+    "point_load_selects_nothing": (dict(imports="from sim.scene import PointLoad",
+                                        simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, "
+                                                   "loads=(PointLoad(name='push', where=lambda X: X[:, 0] > 9.0),))"),
+                                   ["PointLoad 'push'.where", "selects no level-0 vertex"]),
     "name_error": (dict(material="rubber"), ["NameError", "rubber"]),
     "syntax_error": (dict(levels="Levels(count=2"), ["syntax error"]),
     "predicate_raises": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 3] <= 0)"),
