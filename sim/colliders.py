@@ -1,4 +1,4 @@
-"""Rigid colliders and held displacement components, as a scene states them (SI units).
+"""Rigid colliders, held displacement components and point loads, as a scene states them (SI units).
 
 A collider is a rigid shape moved by a ``motion``: a fixed (3,) position in m, or a
 function of the simulated time t (s) returning one. Bodies touch colliders without

@@ -145,7 +145,7 @@ class Run:
         switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
-                             colliders=sim_options.colliders(scene.colliders),
+                             colliders=scene.all_colliders,
                              held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,

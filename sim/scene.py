@@ -223,12 +223,6 @@ class Simulation:
         _require(lambda: isinstance(self.static, bool), "Simulation.static", f"True or False expected, got {self.static!r}")
         _require(lambda: 0 < self.static_tol < 1, "Simulation.static_tol", f"must lie in (0, 1), got {self.static_tol}")
 
-    def colliders(self, scene_colliders=()):
-        """The scene's colliders, with the ground plane first when ground_height is set."""
-        ground = () if self.ground_height is None else (
-            PlaneCollider(name=GROUND_NAME, motion=(0.0, float(self.ground_height), 0.0), mu=float(self.ground_friction)),)
-        return ground + tuple(scene_colliders)
-
 
 ELEMENTS = ("linear", "quadratic")
 
@@ -369,9 +363,18 @@ class Scene:
             _require(lambda: callable(predicate), f"Scene.probes[{probe!r}]", "a function of rest positions expected")
         _require(lambda: all(isinstance(c, COLLIDER_CLASSES) for c in self.colliders), "Scene.colliders",
                  "a tuple of SphereCollider, BoxCollider and PlaneCollider expected")
-        names = [c.name for c in self.simulation.colliders(self.colliders)]
+        names = [c.name for c in self.all_colliders]
         _require(lambda: len(set(names)) == len(names), "Scene.colliders",
                  f"names must differ (they prefix stats.csv columns; the ground plane is {GROUND_NAME!r}), got {names}")
+
+    @property
+    def all_colliders(self):
+        """Scene.colliders, after the ground plane when Simulation.ground_height is set."""
+        simulation = self.simulation
+        ground = () if simulation.ground_height is None else (
+            PlaneCollider(name=GROUND_NAME, motion=(0.0, float(simulation.ground_height), 0.0),
+                          mu=float(simulation.ground_friction)),)
+        return ground + tuple(self.colliders)
 
     @property
     def materials(self):

@@ -271,9 +271,10 @@ class Simulator:
                 switched = self._pass_if_due()
                 refined += switched.refined
                 coarsened += switched.coarsened
-                self.relax_step(self.time_stepping.dt_for(self.finest_active_level))
+                dt = self.time_stepping.dt_for(self.finest_active_level)   # after the pass: a refinement shortens it
+                self.relax_step(dt)
+                self.contact.impulse_time += dt
                 self.step_count += 1
-            self.contact.impulse_time += check_every * self.time_stepping.dt_for(self.finest_active_level)
             steps += check_every
             residual, acting, _ = self.relax_sums.to_numpy()
             ratio = math.sqrt(residual / acting) if acting > 0 else 0.0
