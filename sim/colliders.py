@@ -189,3 +189,47 @@ class PointLoad:
                f"must return one bool per vertex, got shape {mask.shape}")
         _check(lambda: mask.any(), f"PointLoad {self.name!r}.where", "selects no level-0 vertex")
         return np.flatnonzero(mask)
+
+
+@dataclass(frozen=True)
+class SurfacePressure:
+    """A pressure on part of the body's surface: ``pressure`` in Pa (positive pushes in), or a
+    function of time t (s) returning one, on the boundary faces whose rest centroids
+    ``where(centroids (F, 3)) -> (F,) bool`` selects, at every level (sim.pressure). It follows
+    the surface: each step it acts along the faces' current normals on their current areas.
+    A function is evaluated once per frame (and per static solve) and held over the frame's steps."""
+    name: str = "pressure"
+    where: Callable = None
+    pressure: object = 0.0
+
+    def __post_init__(self):
+        label = f"SurfacePressure {self.name!r}"
+        _check(lambda: callable(self.where), f"{label}.where",
+               "a function of rest face centroids (F, 3) returning (F,) bool expected")
+        _check(lambda: callable(self.pressure) or np.isfinite(float(self.pressure)), f"{label}.pressure",
+               f"a pressure in Pa or a function of time t (s) returning one expected, got {self.pressure!r}")
+        self.at(0.0)
+
+    def at(self, t):
+        """The pressure (Pa) at time t (s)."""
+        label = f"SurfacePressure {self.name!r}.pressure"
+        try:
+            value = float(self.pressure(t) if callable(self.pressure) else self.pressure)
+        except Exception as error:   # the scene's function raised, or returned no number
+            raise _scene_error(f"{label}: at t = {t:.4g} s did not give a pressure in Pa: "
+                               f"{type(error).__name__}: {error}") from None
+        _check(lambda: np.isfinite(value), label, f"at t = {t:.4g} s gave {value}, not finite")
+        return value
+
+    def selects(self, centroids, level0):
+        """(F,) bool: the faces it acts on, from their rest centroids; SceneError if it selects
+        no face of level 0 (``level0``: (F,) bool, which faces are level 0's)."""
+        mask = np.asarray(self.where(centroids), dtype=bool).reshape(-1)
+        label = f"SurfacePressure {self.name!r}.where"
+        _check(lambda: mask.shape == (len(centroids),), label,
+               f"must return one bool per face centroid, got shape {mask.shape}")
+        _check(lambda: (mask & level0).any(), label, "selects no boundary face of level 0")
+        return mask
+
+
+LOAD_CLASSES = (PointLoad, SurfacePressure)

@@ -17,6 +17,7 @@ from hierarchy.shape import barycentric_gradients, quadratic_shape_gradients, qu
 from precompute.fem import determinant
 from precompute.voigt import tensor_from_voigt, voigt_from_tensor
 from sim.render import SurfaceFrame, color_by_level, color_by_material, color_by_scalar
+from sim.render.geometry import COLLIDER_COLOR, collider_surfaces
 from sim.render.legend import level_legend, material_legend, strain_legend
 from sim.render.writer import TEMP_PREFIX, interrupts_deferred
 
@@ -33,7 +34,8 @@ def surface_frame(run, color_by, edges=None, legend=None):
 
     edges: draw the element edges (then the tets' own surface is shown, also for a body whose
     embedded surface is drawn otherwise); legend: say what the colours mean. None: the scene's
-    Render.edges and Render.legend.
+    Render.edges and Render.legend. The scene's sphere and box colliders are drawn too, unless
+    its Render.colliders is False.
     """
     render = run.scene.render
     edges = render.edges if edges is None else edges
@@ -52,6 +54,11 @@ def surface_frame(run, color_by, edges=None, legend=None):
         colors = color_by_material(run.tet_material[tet])
         names = [material.name for material in run.scene.materials]
         key = material_legend(names, color_by_material(np.arange(len(names))))
+    if render.colliders:   # drawn as part of the frame's surface, in their own colour
+        shapes, shape_triangles = collider_surfaces(run.scene.colliders, run.time)
+        triangles = np.concatenate([triangles, shape_triangles + len(positions)])
+        positions = np.concatenate([positions, shapes])
+        colors = np.concatenate([colors, np.broadcast_to(COLLIDER_COLOR, shapes.shape)])
     return SurfaceFrame(np.asarray(positions, np.float32), np.asarray(triangles, np.int32),
                         np.asarray(colors, np.float32), legend=key if legend else None,
                         edges=run.surface_edges() if edges else None)

@@ -12,9 +12,11 @@ import taichi as ti
 
 from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
-from sim.colliders import held_components
+from sim.colliders import PointLoad, SurfacePressure, held_components
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
+from sim.prescribed import prescribed_groups
+from sim.pressure import pressure_faces
 from sim.simulator import Simulator, TimeStepping
 from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
@@ -143,15 +145,21 @@ class Run:
                 f"{self.cost.steps_high:.3g} steps, over the limit of {MAX_STEPS:.0e}: simulate fewer frames, or use "
                 f"fewer Levels, a coarser mesh or a softer material")
         switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
+        point_loads = [load for load in sim_options.loads if isinstance(load, PointLoad)]
+        pressures = [load for load in sim_options.loads if isinstance(load, SurfacePressure)]
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
                              gravity=sim_options.gravity, damping=sim_options.velocity_damping,
                              colliders=scene.all_colliders,
                              held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
-                             time_stepping=time_stepping, loads=poke or bool(sim_options.loads))
+                             time_stepping=time_stepping, loads=poke or bool(point_loads),
+                             pressure_faces=pressure_faces(tree, pressures) if pressures else None,
+                             pressure_count=len(pressures),
+                             prescribed=prescribed_groups(sim_options.prescribed, tree.vertex_rest))
         level0 = tree.vertex_rest[:tree.level_vertex_start[1]]
-        self.loads = [(load, load.vertices(level0)) for load in sim_options.loads]
+        self.loads = [(load, load.vertices(level0)) for load in point_loads]
+        self.pressures = pressures
         self._poke_force = np.zeros((tree.vertex_count, 3))
         self.fixed = fixed
         self.wave_speed = materials.max_wave_speed
@@ -190,9 +198,8 @@ class Run:
     def reset(self):
         start = self.scene.levels.start_level if self.adaptive else self.uniform_level
         self.sim.reset(min(start, self.finest_allowed))
-        if self.sim.loads:
-            self._poke_force[:] = 0.0
-            self._upload_external_forces()
+        self._poke_force[:] = 0.0
+        self._upload_external_forces()
         self.frame = 0
         self.inverted_frames = 0
         self._snapshot = None
@@ -227,7 +234,7 @@ class Run:
     def advance_frame(self):
         """Steps until one frame_time has passed; the step shrinks if a finer level appears."""
         frame_end = (self.frame + 1) * self.scene.simulation.frame_time
-        if self.loads:
+        if self.loads or self.pressures:
             self._upload_external_forces()   # the loads at the frame's start, held over its steps
         ti.sync()
         start = time.perf_counter()
@@ -251,7 +258,7 @@ class Run:
         The frame's collider forces are those of the last steps, the equilibrium's."""
         self._snapshot = None
         tol = self.scene.simulation.static_tol if tol is None else tol
-        if self.loads:
+        if self.loads or self.pressures:
             self._upload_external_forces()
         ti.sync()
         start = time.perf_counter()
@@ -380,7 +387,12 @@ class Run:
         self._upload_external_forces()
 
     def _upload_external_forces(self):
-        """The point loads at the current time plus the poke's spring, as the step's external forces."""
+        """The point loads at the current time plus the poke's spring, as the step's external
+        forces, and the surface pressures at the current time."""
+        if self.pressures:
+            self.sim.pressure.set([pressure.at(self.time) for pressure in self.pressures])
+        if not self.sim.loads:
+            return
         force = self._poke_force.copy()
         for load, vertices in self.loads:
             force[vertices] += load.at(self.time) / len(vertices)

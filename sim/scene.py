@@ -14,8 +14,8 @@ from typing import Callable
 import numpy as np
 
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
-from sim.colliders import (COLLIDER_CLASSES, GROUND_NAME, BoxCollider, PlaneCollider, PointLoad,  # noqa: F401
-                           SphereCollider)
+from sim.colliders import (COLLIDER_CLASSES, GROUND_NAME, LOAD_CLASSES, BoxCollider, PlaneCollider,  # noqa: F401
+                           PointLoad, SphereCollider, SurfacePressure)
 from sim.materials import Material
 
 
@@ -173,7 +173,11 @@ class Simulation:
     fixed: ``fixed(rest positions (N, 3)) -> (N,) bool``, vertices held in place (None: free body);
     fixed_components: ((predicate, "xz"), ...): the named displacement components of the vertices
         a predicate selects stay zero (symmetry planes, rollers);
-    loads: PointLoad(name, where, force) forces (N) on vertex sets, constant or functions of time;
+    loads: PointLoad(name, where, force) forces (N) on vertex sets and SurfacePressure(name, where,
+        pressure) pressures (Pa) on boundary faces, constant or functions of time;
+    prescribed: ((predicate, displacement), ...): the vertices a predicate of rest positions selects
+        move rigidly by ``displacement`` (3,) m, or a function of time t (s) returning one, from
+        their rest positions (sim.prescribed): they are fixed vertices that follow a path;
     ground_height: y of a ground plane (m) or None, a PlaneCollider named "ground";
     ground_friction: its Coulomb friction coefficient mu (>= 0: 0 slips, tan(slope) sticks);
     initial_velocity: m/s, applied to every vertex;
@@ -194,6 +198,7 @@ class Simulation:
     initial_velocity: tuple = (0.0, 0.0, 0.0)
     fixed_components: tuple = ()
     loads: tuple = ()
+    prescribed: tuple = ()
     static: bool = False
     static_tol: float = 1e-3
 
@@ -218,8 +223,10 @@ class Simulation:
                  f"a non-negative Coulomb friction coefficient expected, got {self.ground_friction}")
         _require(lambda: isinstance(self.fixed_components, (tuple, list)), "Simulation.fixed_components",
                  "a tuple of (predicate, components such as 'xz') pairs expected")
-        _require(lambda: all(isinstance(load, PointLoad) for load in self.loads), "Simulation.loads",
-                 "a tuple of PointLoad expected")
+        _require(lambda: all(isinstance(load, LOAD_CLASSES) for load in self.loads), "Simulation.loads",
+                 "a tuple of PointLoad and SurfacePressure expected")
+        _require(lambda: isinstance(self.prescribed, (tuple, list)), "Simulation.prescribed",
+                 "a tuple of (predicate, displacement) pairs expected")
         _require(lambda: isinstance(self.static, bool), "Simulation.static", f"True or False expected, got {self.static!r}")
         _require(lambda: 0 < self.static_tol < 1, "Simulation.static_tol", f"must lie in (0, 1), got {self.static_tol}")
 
@@ -303,7 +310,8 @@ class Render:
     fov: vertical field of view, degrees; color_by: "level", "strain" or "material";
     wall_x: x of a wall drawn behind fixed vertices (None: no wall); edges: draw the element
     edges of the simulated surface (the tets' own, also for bodies whose embedded surface is
-    drawn otherwise); legend: draw what the colours mean."""
+    drawn otherwise); legend: draw what the colours mean; colliders: draw the sphere and box
+    colliders where they are (False: they would hide what they press)."""
     resolution: tuple = (960, 540)
     camera_position: tuple = (0.5, 0.6, 2.2)
     camera_lookat: tuple = (0.5, 0.0, 0.0)
@@ -312,6 +320,7 @@ class Render:
     wall_x: float | None = None
     edges: bool = False
     legend: bool = True
+    colliders: bool = True
 
     def __post_init__(self):
         _require(lambda: len(self.resolution) == 2 and all(int(r) == r and 16 <= r <= 8192 for r in self.resolution),
@@ -382,7 +391,7 @@ class Scene:
         return self.material.materials if isinstance(self.material, Regions) else (self.material,)
 
 
-SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene, PointLoad) + COLLIDER_CLASSES
+SCENE_CLASSES = (Box, Sphere, MeshFile, TetMesh, Regions, Simulation, Levels, Render, Scene) + LOAD_CLASSES + COLLIDER_CLASSES
 
 
 def _scene_functions():
@@ -421,12 +430,16 @@ def explain_type_error(error):
 
 
 def fixed_mask(scene, rest_positions):
-    """(N,) bool fixed-vertex mask from the scene's predicate (all False when None)."""
+    """(N,) bool fixed-vertex mask from the scene's predicate (all False when None), the vertices
+    Simulation.prescribed moves included."""
+    from sim.prescribed import prescribed_mask
+
     predicate = scene.simulation.fixed
+    moved = prescribed_mask(scene.simulation.prescribed, rest_positions)
     if predicate is None:
-        return np.zeros(len(rest_positions), dtype=bool)
+        return moved
     mask = np.asarray(predicate(rest_positions), dtype=bool).reshape(-1)
     _require(lambda: mask.shape == (len(rest_positions),), "Simulation.fixed",
              f"must return one bool per vertex, got shape {mask.shape}")
     _require(lambda: mask.any(), "Simulation.fixed", "selects no vertex (check the predicate against the geometry)")
-    return mask
+    return mask | moved

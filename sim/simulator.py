@@ -24,6 +24,8 @@ from sim.contact import PATH_CAPACITY, Contact
 from sim.elements import LinearTet, QuadraticTet
 from sim.forces import ElementForces
 from sim.model import Model
+from sim.prescribed import Prescribed
+from sim.pressure import PressureForces
 from sim.state import State
 from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
 
@@ -100,23 +102,31 @@ class Simulator:
     fixed: (N,) bool; gravity (3,) m/s^2; damping: mass-proportional, 1/s; colliders: a sequence
     of sim.colliders' colliders (the ground is a PlaneCollider); held: (N, 3) bool displacement
     components held at rest, or None; loads: whether external_force (N, 3) N, a force per vertex
-    the host sets (the window's poke), is applied; initial_velocity (3,) m/s; switching:
+    the host sets (point loads, the window's poke), is applied; pressure_faces (T, 4) int, the
+    index of the surface pressure on each tet face or -1, of pressure_count (sim.pressure), whose
+    values the host sets (Simulator.pressure.set); prescribed: sim.prescribed.prescribed_groups()
+    (vertex indices, displacement) of fixed vertices moved along paths; initial_velocity (3,) m/s; switching:
     sim.switching.SwitchingOptions, or None for a run that never switches; switch_interval:
     steps between switching passes; time_stepping: TimeStepping (needed by ``step`` only).
     """
 
     def __init__(self, tree, constants, tet_density, fixed, gravity=(0.0, -9.81, 0.0), damping=0.0,
                  colliders=(), held=None, initial_velocity=(0.0, 0.0, 0.0),
-                 switching=None, switch_interval=1, time_stepping=None, loads=False):
+                 switching=None, switch_interval=1, time_stepping=None, loads=False, pressure_faces=None,
+                 pressure_count=0, prescribed=()):
         self.tree = tree
         self.model = Model(tree, constants, tet_density, fixed)
         self.state = State(self.model, initial_velocity)
         # The element order follows the tree: a quadratic tree has the edge nodes.
         self.element = (QuadraticTet if tree.quadratic else LinearTet)(self.model, self.state)
         self.active = ActiveSet(self.model, self.state, self.element)
-        self.forces = ElementForces(self.model, self.active, self.element)
+        # pressure_faces (T, 4): sim.pressure's index per tet face, of pressure_count pressures
+        self.pressure = (PressureForces(self.model, self.state, self.element, pressure_faces, pressure_count)
+                         if pressure_count else None)
+        self.forces = ElementForces(self.model, self.active, self.element, self.pressure)
         self.switcher = LevelSwitcher(self.model, self.state, self.active, self.element)
         self.contact = Contact(self.model, colliders, held)
+        self.prescribed = Prescribed(self.model, self.state, prescribed)
         self.damping = float(damping)
         self.loads = bool(loads)
         self.external_force = ti.Vector.field(3, float, self.model.vertex_count if self.loads else 1)
@@ -192,11 +202,12 @@ class Simulator:
         """``count`` steps of symplectic Euler of the active set with one dt (s), no switching
         pass: one serial launch for all of them on the CPU when the active set is small,
         else one parallel launch a step (advance_parallel)."""
-        if self.contact.moving:   # the moving colliders' path, PATH_CAPACITY steps a launch
+        if self.contact.moving or self.prescribed.count:   # the paths, PATH_CAPACITY steps a launch
             done = 0
             while done < count:
                 batch = min(count - done, PATH_CAPACITY)
                 self.contact.place(self.time + done * dt, dt, batch)
+                self.prescribed.place(self.time + done * dt, dt, batch)
                 self._launch(dt, batch)
                 done += batch
         else:
@@ -233,6 +244,8 @@ class Simulator:
         self.forces.compute()                        # strain, stress, nodal forces of active tets
         self.active.gather_to_masters(self.forces.f)  # forces on hanging vertices go to their masters
         self._integrate(dt, step)                    # free vertices, then contact
+        if ti.static(self.prescribed.count > 0):
+            self.prescribed.apply(step)              # moved vertices where their paths are
         self.active.resolve_hanging()                # hanging vertices follow their masters
 
     @ti.func
@@ -260,8 +273,10 @@ class Simulator:
         It gives up after max_steps, or stall_steps without a tenth off the residual (in f32
         rounding puts a floor of about 1e-2 under it for small strains: use f64 for tight tols).
         The contact impulses of the last check_every steps remain to be read as forces.
+        Prescribed displacements stand still at their values at self.time too.
         Returns StaticResult(steps, residual ratio, converged)."""
         self.contact.place(self.time)
+        self.prescribed.place(self.time)
         self.previous_kinetic[None] = math.inf
         steps, ratio, refined, coarsened = 0, math.inf, 0, 0
         best, best_at = math.inf, 0
@@ -322,6 +337,7 @@ class Simulator:
         self.state.reset(level)
         self.switcher.reset()
         self.contact.reset()
+        self.prescribed.reset()
         self._rebuilt()
         self.time = 0.0
         self.step_count = 0

@@ -19,7 +19,8 @@ import taichi as ti
 from hierarchy.mesh import box_mesh, orient_positive
 from sim.materials import isotropic
 from sim.runner import Run
-from sim.scene import Box, Levels, PlaneCollider, PointLoad, Scene, Simulation, SphereCollider, TetMesh
+from sim.scene import (Box, Levels, PlaneCollider, PointLoad, Scene, Simulation, SphereCollider, SurfacePressure,
+                       TetMesh)
 
 G = 9.81
 MU = 0.5
@@ -201,6 +202,88 @@ def test_a_point_load_adds_to_the_grounds_reaction():
     expected = np.array([2.0, -5.0 - weight, 0.0])
     force = frame.collider_forces["ground"]
     assert np.allclose(force, expected, rtol=0, atol=0.01 * np.linalg.norm(expected)), f"ground force {force}, expected {expected}"
+
+
+def stvk_uniaxial_stretches(E, nu, true_stress):
+    """Axial and lateral stretch of St. Venant-Kirchhoff material under a uniaxial Cauchy stress
+    (Pa, negative: compression), lateral faces free: sigma_axial = l_a^2 S_a / J, S_lateral = 0."""
+    from scipy.optimize import fsolve
+    lam, mu = E * nu / ((1 + nu) * (1 - 2 * nu)), E / (2 * (1 + nu))
+
+    def residual(z):
+        axial, lateral = z
+        e_axial, e_lateral = 0.5 * (axial ** 2 - 1), 0.5 * (lateral ** 2 - 1)
+        trace = e_axial + 2 * e_lateral
+        S_axial, S_lateral = lam * trace + 2 * mu * e_axial, lam * trace + 2 * mu * e_lateral
+        return [axial ** 2 * S_axial / (axial * lateral ** 2) - true_stress, S_lateral / E]
+    return fsolve(residual, [1.0 + true_stress / E, 1.0 - nu * true_stress / E], xtol=1e-13)
+
+
+@pytest.mark.parametrize("element", ["linear", "quadratic"])
+def test_a_surface_pressure_compresses_a_block_as_uniaxial_stress(element):
+    # 1 kPa on the top face of a 1 m cube on rollers (each cut face held normal to itself): the
+    # stress is uniaxial and uniform, so both orders must give the exact StVK stretches at level 1,
+    # with the pressure following the top face as it widens (a dead load would differ by 0.6 %).
+    E, nu, pressure = 1.0e5, 0.3, 1.0e3
+    rollers = ((lambda X: X[:, 0] <= 1e-9, "x"), (lambda X: X[:, 1] <= 1e-9, "y"), (lambda X: X[:, 2] <= 1e-9, "z"))
+    scene = Scene(name="pressed", geometry=Box(cells=(1, 1, 1), size=(1.0, 1.0, 1.0)),
+                  material=isotropic(E=E, nu=nu, density=100.0),
+                  simulation=Simulation(frames=1, gravity=(0.0, 0.0, 0.0), fixed_components=rollers,
+                                        loads=(SurfacePressure(name="top", where=lambda c: c[:, 1] >= 1 - 1e-9,
+                                                               pressure=pressure),)),
+                  levels=Levels(count=2, element=element, mode="uniform", uniform_level=1))
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    _, result = run.solve_static(tol=1e-7, max_steps=50_000)
+    assert result.converged, result
+    axial, lateral = stvk_uniaxial_stretches(E, nu, -pressure)
+    X, x = run.tree.vertex_rest, run.snapshot().x
+    needed = run.snapshot().vertex_needed
+    for axis, stretch in ((1, axial), (0, lateral), (2, lateral)):
+        nodes = needed & (X[:, axis] > 0)
+        ratio = x[nodes, axis] / X[nodes, axis]
+        assert np.allclose(ratio, stretch, rtol=0, atol=1e-4 * abs(stretch - 1)), \
+            f"axis {axis}: stretches {ratio.min():.8f} .. {ratio.max():.8f}, StVK {stretch:.8f}"
+
+
+@pytest.mark.parametrize("element", ["linear", "quadratic"])
+def test_a_prescribed_displacement_compresses_a_block_uniformly(element):
+    # nu = 0: StVK's lateral stress vanishes at zero lateral strain, so a cube on rollers whose top
+    # face is moved down by DELTA (all its components held) is in a uniform state, the stretch
+    # 1 - DELTA everywhere, and its top carries the pressure E e (1 - DELTA) of that Green strain.
+    delta, E = 0.05, 1.0e5
+    rollers = ((lambda X: X[:, 0] <= 1e-9, "x"), (lambda X: X[:, 1] <= 1e-9, "y"), (lambda X: X[:, 2] <= 1e-9, "z"))
+    push = (lambda X: X[:, 1] >= 1 - 1e-9, lambda t: (0.0, -delta * min(t / 0.1, 1.0), 0.0))
+    scene = Scene(name="driven", geometry=Box(cells=(1, 1, 1), size=(1.0, 1.0, 1.0)),
+                  material=isotropic(E=E, nu=0.0, density=100.0),
+                  simulation=Simulation(frames=1, gravity=(0.0, 0.0, 0.0), fixed_components=rollers, prescribed=(push,)),
+                  levels=Levels(count=2, element=element, mode="uniform", uniform_level=1))
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    run.advance_to(0.05)   # half way down the ramp, dynamically
+    top = run.tree.vertex_rest[:, 1] >= 1 - 1e-9
+    assert np.allclose(run.snapshot().x[top, 1], 1.0 - delta * run.time / 0.1, rtol=0, atol=1e-12)
+    run.sim.time = 0.1
+    _, result = run.solve_static(tol=1e-8, max_steps=50_000)
+    assert result.converged, result
+    X, x, needed = run.tree.vertex_rest, run.snapshot().x, run.snapshot().vertex_needed
+    assert np.allclose(x[needed, 1], (1 - delta) * X[needed, 1], rtol=0, atol=1e-7), \
+        f"y / Y ranges over {np.ptp(x[needed & (X[:, 1] > 0), 1] / X[needed & (X[:, 1] > 0), 1]):.2e}"
+    assert np.allclose(x[needed][:, [0, 2]], X[needed][:, [0, 2]], rtol=0, atol=1e-7)
+
+
+def test_a_prescribed_translation_carries_the_body_without_strain():
+    # The base moves at constant speed and the rest of the body starts at that speed: every node
+    # must keep X + V t, and no strain appear (driven velocities consistent with their positions).
+    speed = np.array([0.3, -0.1, 0.2])
+    scene = Scene(name="carried", geometry=Box(cells=(1, 1, 1), size=(SIDE, SIDE, SIDE)), material=STIFF_DAMPED,
+                  simulation=Simulation(frames=1, gravity=(0.0, 0.0, 0.0), initial_velocity=tuple(speed),
+                                        prescribed=((lambda X: X[:, 1] <= 1e-9, lambda t: speed * t),)),
+                  levels=Levels(count=1, element="linear", mode="uniform"))
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    run.advance_to(0.02)
+    snap = run.snapshot()
+    assert run.step_count > 10
+    assert np.allclose(snap.x, run.tree.vertex_rest + speed * run.time, rtol=0, atol=1e-12)
+    assert np.allclose(snap.v, speed, rtol=0, atol=1e-10)
 
 
 # ---------------------------------------------------------------- Hertz

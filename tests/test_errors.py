@@ -132,6 +132,19 @@ CASES = {
                                         simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, "
                                                    "loads=(PointLoad(name='push', where=lambda X: X[:, 0] > 9.0),))"),
                                    ["PointLoad 'push'.where", "selects no level-0 vertex"]),
+    "pressure_selects_nothing": (dict(imports="from sim.scene import SurfacePressure",
+                                      simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, "
+                                                 "loads=(SurfacePressure(name='wind', where=lambda c: c[:, 0] > 9.0, "
+                                                 "pressure=10.0),))"),
+                                 ["SurfacePressure 'wind'.where", "selects no boundary face"]),
+    "pressure_not_finite": (dict(imports="from sim.scene import SurfacePressure",
+                                 simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, "
+                                            "loads=(SurfacePressure(name='wind', where=lambda c: c[:, 0] > 0.5, "
+                                            "pressure=lambda t: float('nan')),))"),
+                            ["SurfacePressure 'wind'.pressure", "not finite"]),
+    "prescribed_not_finite": (dict(simulation="Simulation(frames=1, prescribed=((lambda X: X[:, 0] <= 1e-9, "
+                                              "lambda t: (0.0, 1.0 / t, 0.0)),))"),
+                              ["Simulation.prescribed[0]", "ZeroDivisionError"]),
     "name_error": (dict(material="rubber"), ["NameError", "rubber"]),
     "syntax_error": (dict(levels="Levels(count=2"), ["syntax error"]),
     "predicate_raises": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 3] <= 0)"),

@@ -34,6 +34,7 @@ SMOKE = {
     "rubber_ball": dict(frames=8),    # first contact in frame 4 (thrown down from 0.2 m), rebound by frame 7
     "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 5
     "indentation": dict(frames=8),    # the sphere touches in frame 3, presses 1 cm in by frame 8
+    "ball_against_wall": dict(frames=8),   # reaches the wall in frame 4, moving back by frame 7
 }
 DEFAULT_SMOKE = dict(frames=3)
 
@@ -301,7 +302,22 @@ def check_indentation(t):
     assert inside <= 1e-6, f"a node {inside:.2e} m inside the sphere"
 
 
+def check_ball_against_wall(t):
+    """The ball flies at the wall, stops short of it (no node ever inside) and comes back."""
+    wall = t.scene.colliders[0]
+    low = np.subtract(wall.position(0.0), wall.half_size)
+    high = np.add(wall.position(0.0), wall.half_size)
+    for k, frame in enumerate(t.frames, start=1):
+        p = frame.x[frame.dof]
+        depth = np.minimum(p - low, high - p).min(axis=1)   # > 0: inside the box by that much
+        assert depth.max() <= 1e-6, f"frame {k}: a node {depth.max():.2e} m inside the wall"
+    x = np.array([t.com(frame)[0] for frame in t.frames])
+    turn = int(np.argmax(x))
+    assert 0 < turn < len(x) - 1 and x[-1] < x[turn] - 1e-3, f"no bounce off the wall: centre of mass x {np.round(x, 4)} m"
+
+
 PHYSICS = {
+    "ball_against_wall": check_ball_against_wall,
     "cantilever": check_cantilever,
     "indentation": check_indentation,
     "rubber_ball": check_rubber_ball,

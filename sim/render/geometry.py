@@ -175,6 +175,33 @@ def box_corners(low, high, color):
     return Corners.concatenate([_quads([corners], normal, [color]) for corners, normal in faces])
 
 
+COLLIDER_COLOR = (0.62, 0.66, 0.72)   # brushed steel: rigid, and unlike every level colour
+SPHERE_SUBDIVISIONS = 3                # 1280 triangles: round at any size on screen
+
+
+def collider_surfaces(colliders, t):
+    """(positions (V, 3), triangles (K, 3)) of the spheres and boxes among sim.colliders'
+    ``colliders`` where they are at time t (s), counter-clockwise seen from outside. Planes are
+    unbounded: the ground is drawn as scenery, other planes are not drawn."""
+    import trimesh.creation
+
+    from sim.colliders import BoxCollider, SphereCollider
+    positions, triangles, offset = [], [], 0
+    for collider in colliders:
+        if isinstance(collider, SphereCollider):
+            mesh = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=collider.radius)
+        elif isinstance(collider, BoxCollider):
+            mesh = trimesh.creation.box(extents=2.0 * np.asarray(collider.half_size, dtype=np.float64))
+        else:
+            continue
+        positions.append(np.asarray(mesh.vertices) + collider.position(t))
+        triangles.append(np.asarray(mesh.faces) + offset)
+        offset += len(mesh.vertices)
+    if not positions:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.concatenate(positions), np.concatenate(triangles)
+
+
 def wall_corners(wall_x, low, high, ground_height):
     """A dark slab whose face x = wall_x holds the body: it spans the body's y and z extent
     (low, high: the body's bounding box, m) with a margin, down to the ground when there is one."""

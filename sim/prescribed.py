@@ -1,0 +1,129 @@
+"""Prescribed displacements (Simulation.prescribed): vertex sets moved rigidly along given paths.
+
+Each entry is (predicate(rest positions (N, 3)) -> (N,) bool, displacement), the displacement a
+(3,) m or a function of the simulated time t (s) returning one, relative to the rest positions.
+The vertices it selects are fixed (no degrees of freedom): after each step's integration they
+are put at rest + u(t) with the velocity (u(t) - u(t - dt)) / dt, so the elements they belong to
+are driven by them. Like the moving colliders' paths (sim.contact), the displacements at the
+ends of up to PATH_CAPACITY steps go to the device before a launch.
+"""
+import numpy as np
+import taichi as ti
+
+from sim.contact import PATH_CAPACITY
+
+START_STEP = 1e-6   # s, of the difference that gives the moved vertices' velocities at t = 0
+
+
+def _scene_error(message):
+    from sim.scene import SceneError
+
+    return SceneError(message)
+
+
+def prescribed_mask(prescribed, rest_positions):
+    """(N,) bool: the vertices some entry of Simulation.prescribed moves (they count as fixed)."""
+    mask = np.zeros(len(rest_positions), dtype=bool)
+    for group in prescribed_groups(prescribed, rest_positions):
+        mask[group[0]] = True
+    return mask
+
+
+def prescribed_groups(prescribed, rest_positions):
+    """[(vertex indices, displacement)] of Simulation.prescribed; SceneError for a bad entry."""
+    groups = []
+    for k, entry in enumerate(prescribed):
+        label = f"Simulation.prescribed[{k}]"
+        if not (isinstance(entry, (tuple, list)) and len(entry) == 2 and callable(entry[0])):
+            raise _scene_error(f"{label}: a (predicate of rest positions, displacement) pair expected")
+        try:
+            mask = np.asarray(entry[0](rest_positions), dtype=bool).reshape(-1)
+        except Exception as error:
+            raise _scene_error(f"{label}: the predicate failed: {type(error).__name__}: {error}") from None
+        if mask.shape != (len(rest_positions),):
+            raise _scene_error(f"{label}: the predicate must return one bool per vertex, got shape {mask.shape}")
+        if not mask.any():
+            raise _scene_error(f"{label}: selects no vertex (check the predicate against the geometry)")
+        displacement_at(entry[1], 0.0, label)   # refused now if it fails or is not finite at t = 0
+        groups.append((np.flatnonzero(mask), entry[1]))
+    return groups
+
+
+def displacement_at(displacement, t, label):
+    """The displacement (3,) m at time t (s) as a finite array; SceneError naming ``label`` if not."""
+    try:
+        value = np.asarray(displacement(t) if callable(displacement) else displacement, dtype=np.float64).reshape(3)
+    except Exception as error:
+        raise _scene_error(f"{label}: at t = {t:.4g} s did not give a displacement (3,) m: "
+                           f"{type(error).__name__}: {error}") from None
+    if not np.all(np.isfinite(value)):
+        raise _scene_error(f"{label}: at t = {t:.4g} s gave {value.tolist()}, not finite")
+    return value
+
+
+@ti.data_oriented
+class Prescribed:
+    """groups: prescribed_groups' list. vertex, group (M,): the moved vertices and their entry;
+    path_displacement, path_velocity (PATH_CAPACITY, G): each entry's u and u' at the ends of
+    the launch's steps."""
+
+    def __init__(self, model, state, groups):
+        self.model, self.state = model, state
+        self.displacements = [displacement for _, displacement in groups]
+        self.count = len(groups)
+        vertices = np.concatenate([v for v, _ in groups]) if groups else np.zeros(1, np.int32)
+        owners = np.concatenate([np.full(len(v), k) for k, (v, _) in enumerate(groups)]) if groups else np.zeros(1)
+        self.vertex_count = len(vertices) if groups else 0
+        self.vertex = ti.field(ti.i32, len(vertices))
+        self.group = ti.field(ti.i32, len(vertices))
+        self.vertex.from_numpy(vertices.astype(np.int32))
+        self.group.from_numpy(owners.astype(np.int32))
+        rows = PATH_CAPACITY if self.count else 1
+        self.path_displacement = ti.Vector.field(3, float, (rows, max(self.count, 1)))
+        self.path_velocity = ti.Vector.field(3, float, (rows, max(self.count, 1)))
+
+    def at(self, k, t):
+        return displacement_at(self.displacements[k], t, f"Simulation.prescribed[{k}]")
+
+    def place(self, time, dt=None, steps=1):
+        """Upload u and u' at the ends of ``steps`` steps of dt from ``time`` (s); without dt,
+        u at ``time`` standing still (a static solve, and the reset)."""
+        if not self.count:
+            return
+        rows = min(steps, PATH_CAPACITY) if dt is not None else 1
+        displacement = np.empty((self.path_displacement.shape[0], self.count, 3))
+        velocity = np.zeros_like(displacement)
+        for g in range(self.count):
+            for k in range(rows):
+                end = time + (k + 1) * dt if dt is not None else time
+                displacement[k, g] = self.at(g, end)
+                if dt is not None:
+                    velocity[k, g] = (displacement[k, g] - self.at(g, end - dt)) / dt
+            displacement[rows:, g] = displacement[rows - 1, g]
+            velocity[rows:, g] = velocity[rows - 1, g]
+        self.path_displacement.from_numpy(self.model.as_real(displacement))
+        self.path_velocity.from_numpy(self.model.as_real(velocity))
+
+    @ti.func
+    def apply(self, step):
+        """The moved vertices where the path puts them at the end of step ``step`` of the launch."""
+        for k in range(self.vertex_count):
+            i, g = self.vertex[k], self.group[k]
+            self.state.x[i] = self.model.vertex_rest[i] + self.path_displacement[step, g]
+            self.state.v[i] = self.path_velocity[step, g]
+
+    @ti.kernel
+    def _apply_first(self):
+        self.apply(0)
+
+    def reset(self):
+        """The moved vertices at u(0) with the velocity u'(0) (a forward difference over
+        START_STEP, in float64 on the host): the first step's viscous stress sees the path's
+        own velocity, not a jump from rest."""
+        if self.count:
+            rows = self.path_displacement.shape[0]
+            start = np.array([self.at(g, 0.0) for g in range(self.count)])
+            velocity = (np.array([self.at(g, START_STEP) for g in range(self.count)]) - start) / START_STEP
+            self.path_displacement.from_numpy(self.model.as_real(np.broadcast_to(start, (rows,) + start.shape)))
+            self.path_velocity.from_numpy(self.model.as_real(np.broadcast_to(velocity, (rows,) + start.shape)))
+            self._apply_first()
