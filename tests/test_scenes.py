@@ -34,7 +34,8 @@ SMOKE = {
     "rubber_ball": dict(frames=8),    # first contact in frame 4 (thrown down from 0.2 m), rebound by frame 7
     "mesh_drop": dict(frames=3),      # still falling: contact comes in frame 5
     "indentation": dict(frames=8),    # the sphere touches in frame 3, presses 1 cm in by frame 8
-    "ball_against_wall": dict(frames=8),   # reaches the wall in frame 4, moving back by frame 7
+    "ball_against_wall": dict(frames=8, levels=dict(count=2)),   # at the wall in frame 4, back by frame 7; 2 levels:
+                                      # a whole 3-level ball refines on impact (26k tets, 40 s for 8 frames)
 }
 DEFAULT_SMOKE = dict(frames=3)
 
