@@ -78,13 +78,17 @@ class _Collider:
 
 
 def _evaluate(owner, value, t, field_name, what):
-    """``value`` (a 3-vector, or a function of time) at time t as a finite (3,) array; a
-    SceneError naming ``owner``'s field when the scene's function fails or gives no finite one."""
-    label = f"{type(owner).__name__} {owner.name!r}.{field_name}"
+    """``value`` (a 3-vector, or a function of time) at time t, for ``owner``'s field (evaluate)."""
+    return evaluate(f"{type(owner).__name__} {owner.name!r}.{field_name}", value, t, what)
+
+
+def evaluate(label, value, t, what, size=3):
+    """``value`` (a constant, or a function of time) at time t as a finite (size,) array; a
+    SceneError naming ``label`` (the scene field) when the function fails or gives no finite one."""
     try:
         result = value(t) if callable(value) else value
-        vector = _vector3(result)
-    except Exception as error:   # the scene's function raised, or returned no 3-vector
+        vector = np.asarray(result, dtype=np.float64).reshape(size)
+    except Exception as error:   # the scene's function raised, or returned no such value
         raise _scene_error(f"{label}: at t = {t:.4g} s did not give a {what}: "
                            f"{type(error).__name__}: {error}") from None
     if not np.all(np.isfinite(vector)):
@@ -212,14 +216,7 @@ class SurfacePressure:
 
     def at(self, t):
         """The pressure (Pa) at time t (s)."""
-        label = f"SurfacePressure {self.name!r}.pressure"
-        try:
-            value = float(self.pressure(t) if callable(self.pressure) else self.pressure)
-        except Exception as error:   # the scene's function raised, or returned no number
-            raise _scene_error(f"{label}: at t = {t:.4g} s did not give a pressure in Pa: "
-                               f"{type(error).__name__}: {error}") from None
-        _check(lambda: np.isfinite(value), label, f"at t = {t:.4g} s gave {value}, not finite")
-        return value
+        return float(evaluate(f"SurfacePressure {self.name!r}.pressure", self.pressure, t, "pressure in Pa", size=1)[0])
 
     def selects(self, centroids, level0):
         """(F,) bool: the faces it acts on, from their rest centroids; SceneError if it selects

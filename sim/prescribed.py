@@ -10,15 +10,10 @@ ends of up to PATH_CAPACITY steps go to the device before a launch.
 import numpy as np
 import taichi as ti
 
+from sim.colliders import _scene_error, evaluate
 from sim.contact import PATH_CAPACITY
 
 START_STEP = 1e-6   # s, of the difference that gives the moved vertices' velocities at t = 0
-
-
-def _scene_error(message):
-    from sim.scene import SceneError
-
-    return SceneError(message)
 
 
 def prescribed_mask(prescribed, rest_positions):
@@ -50,15 +45,8 @@ def prescribed_groups(prescribed, rest_positions):
 
 
 def displacement_at(displacement, t, label):
-    """The displacement (3,) m at time t (s) as a finite array; SceneError naming ``label`` if not."""
-    try:
-        value = np.asarray(displacement(t) if callable(displacement) else displacement, dtype=np.float64).reshape(3)
-    except Exception as error:
-        raise _scene_error(f"{label}: at t = {t:.4g} s did not give a displacement (3,) m: "
-                           f"{type(error).__name__}: {error}") from None
-    if not np.all(np.isfinite(value)):
-        raise _scene_error(f"{label}: at t = {t:.4g} s gave {value.tolist()}, not finite")
-    return value
+    """The displacement (3,) m at time t (s); SceneError naming ``label`` when there is none."""
+    return evaluate(label, displacement, t, "displacement (3,) m")
 
 
 @ti.data_oriented
