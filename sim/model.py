@@ -32,6 +32,13 @@ class Constants:
         return Constants(inverse.astype(np.int32).reshape(-1), C[first], D[first], lower[first], upper[first])
 
 
+def constants_capacity(rows):
+    """Rows the constants tables get: the next power of two. Taichi compiles a kernel per field
+    layout, so bodies that differ only in how many distinct materials they have (the fuzzer's
+    random scenes, the tests' laminates) share compiled kernels; the extra rows are never read."""
+    return 1 << max(rows - 1, 0).bit_length()
+
+
 def real_dtype():
     """The numpy dtype of the float fields under the current ti.init (f32 or f64)."""
     return np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
@@ -50,7 +57,8 @@ class Model:
         self.level_count = tree.level_count
         self.tet_count, self.vertex_count = tree.tet_count, tree.vertex_count
         self.real_dtype = real_dtype()
-        T, N, K = tree.tet_count, tree.vertex_count, len(constants.C)
+        T, N = tree.tet_count, tree.vertex_count
+        K = constants_capacity(len(constants.C))
         self.tet_vertices = ti.Vector.field(4, ti.i32, T)       # vertex indices, positively oriented
         self.tet_level = ti.field(ti.i32, T)
         self.tet_parent = ti.field(ti.i32, T)                    # -1 at level 0
@@ -83,6 +91,15 @@ class Model:
         """``a`` as a contiguous array of the fields' float type, ready for from_numpy."""
         return np.ascontiguousarray(a, dtype=self.real_dtype)
 
+    def upload_constants(self, constants):
+        """The tables' rows from a Constants of the same body (the padding rows repeat the last)."""
+        rows = np.arange(self.constants_C.shape[0]).clip(max=len(constants.C) - 1)
+        self.constants_C.from_numpy(self.as_real(constants.C[rows]))
+        self.constants_D.from_numpy(self.as_real(constants.D[rows]))
+        self.constants_lower.from_numpy(self.as_real(np.maximum(constants.lower[rows], -UNBOUNDED)))
+        self.constants_upper.from_numpy(self.as_real(np.minimum(constants.upper[rows], UNBOUNDED)))
+        self.constants_stiffness.from_numpy(self.as_real(np.linalg.eigvalsh(constants.C[rows]).max(axis=1)))
+
     def _upload(self, tree, constants, tet_density):
         self.tet_vertices.from_numpy(tree.tet_vertices)
         self.tet_level.from_numpy(tree.tet_level)
@@ -92,11 +109,7 @@ class Model:
         self.tet_Dm_inv.from_numpy(self.as_real(tree.tet_Dm_inv))
         self.tet_mass.from_numpy(self.as_real(tet_density * tree.tet_rest_volume))
         self.tet_constants.from_numpy(constants.tet_constants)
-        self.constants_C.from_numpy(self.as_real(constants.C))
-        self.constants_D.from_numpy(self.as_real(constants.D))
-        self.constants_lower.from_numpy(self.as_real(np.maximum(constants.lower, -UNBOUNDED)))
-        self.constants_upper.from_numpy(self.as_real(np.minimum(constants.upper, UNBOUNDED)))
-        self.constants_stiffness.from_numpy(self.as_real(np.linalg.eigvalsh(constants.C).max(axis=1)))
+        self.upload_constants(constants)
         self.vertex_rest.from_numpy(self.as_real(tree.vertex_rest))
         self.vertex_parent_edge.from_numpy(tree.vertex_parent_edge)
         self.vertex_level.from_numpy(tree.vertex_level)

@@ -154,9 +154,7 @@ def test_refinement_only_conserves_momentum_exactly(tree, free_sim):
 
 
 def reset_ranges(tree, sim):
-    constants = make_constants(tree)
-    sim.model.constants_lower.from_numpy(constants.lower)
-    sim.model.constants_upper.from_numpy(constants.upper)
+    sim.model.upload_constants(make_constants(tree))
 
 
 def test_surface_is_closed_with_mixed_levels(tree, free_sim):
