@@ -127,7 +127,9 @@ class Simulator:
         self.switcher = LevelSwitcher(self.model, self.state, self.active, self.element)
         self.contact = Contact(self.model, colliders, held)
         self.prescribed = Prescribed(self.model, self.state, prescribed)
-        self.damping = float(damping)
+        # a field, not a Python float the kernels would compile in: scenes differing in it share kernels
+        self.damping = ti.field(float, ())
+        self.damping[None] = float(damping)
         self.loads = bool(loads)
         self.external_force = ti.Vector.field(3, float, self.model.vertex_count if self.loads else 1)
         self.gravity = ti.Vector.field(3, float, ())             # m/s^2, a field so tests can change it
@@ -257,7 +259,7 @@ class Simulator:
             if ti.static(self.loads):
                 f += self.external_force[i]
             v = self.state.v[i] + dt * (f / mass + self.gravity[None])
-            v /= 1.0 + dt * self.damping
+            v /= 1.0 + dt * self.damping[None]
             x = self.state.x[i] + dt * v
             x, v = self.contact.apply(i, mass, x, v, self.state.x[i], dt, step)
             self.state.v[i] = v
