@@ -32,11 +32,15 @@ class Constants:
         return Constants(inverse.astype(np.int32).reshape(-1), C[first], D[first], lower[first], upper[first])
 
 
+CONSTANTS_MIN_ROWS = 8
+
+
 def constants_capacity(rows):
-    """Rows the constants tables get: the next power of two. Taichi compiles a kernel per field
-    layout, so bodies that differ only in how many distinct materials they have (the fuzzer's
+    """Rows the constants tables get: the next power of two, at least CONSTANTS_MIN_ROWS.
+    Taichi compiles a kernel per field layout, so bodies that differ only in how many distinct
+    constants they have (one material or two, a regular or a jittered mesh: the fuzzer's
     random scenes, the tests' laminates) share compiled kernels; the extra rows are never read."""
-    return 1 << max(rows - 1, 0).bit_length()
+    return max(CONSTANTS_MIN_ROWS, 1 << max(rows - 1, 0).bit_length())
 
 
 def real_dtype():
@@ -99,6 +103,15 @@ class Model:
         self.constants_lower.from_numpy(self.as_real(np.maximum(constants.lower[rows], -UNBOUNDED)))
         self.constants_upper.from_numpy(self.as_real(np.minimum(constants.upper[rows], UNBOUNDED)))
         self.constants_stiffness.from_numpy(self.as_real(np.linalg.eigvalsh(constants.C[rows]).max(axis=1)))
+
+    def set_one_material(self, C, D=None):
+        """Every row to stiffness C (and viscosity D, if given), 6x6 each: for bodies of one
+        material, so that one compiled body serves several materials (the tests)."""
+        rows = self.constants_C.shape[0]
+        self.constants_C.from_numpy(self.as_real(np.broadcast_to(C, (rows, 6, 6))))
+        if D is not None:
+            self.constants_D.from_numpy(self.as_real(np.broadcast_to(D, (rows, 6, 6))))
+        self.constants_stiffness.from_numpy(self.as_real(np.full(rows, np.linalg.eigvalsh(C).max())))
 
     def _upload(self, tree, constants, tet_density):
         self.tet_vertices.from_numpy(tree.tet_vertices)

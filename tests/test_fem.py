@@ -128,13 +128,11 @@ def forces_at(sim, x, v=None):
 def set_material(sim, C, D):
     """Give every tet of a one-material body the stiffness C and viscosity D (6x6 each).
 
-    Writes the model's single constants row directly, so one compiled Simulator can
+    Writes every row of the model's constants tables directly, so one compiled Simulator can
     be reused for several materials (kernels read the fields, nothing is baked in).
     """
-    assert sim.model.constants_C.shape == (1,), "set_material needs a body with one constants row"
-    sim.model.constants_C.from_numpy(np.asarray(C, dtype=np.float64)[None])
-    sim.model.constants_D.from_numpy(np.asarray(D, dtype=np.float64)[None])
-    sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(C).max()]))
+    assert len(np.unique(sim.model.tet_constants.to_numpy())) == 1, "set_material needs a body of one material"
+    sim.model.set_one_material(np.asarray(C, dtype=np.float64), np.asarray(D, dtype=np.float64))
 
 
 # ---------------------------------------------------------------------------

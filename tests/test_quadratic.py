@@ -258,8 +258,7 @@ def test_static_solution_matches_scikit_fem_on_the_same_mesh(trees, clamped, ord
     leave a residual of 15 % of the load), so only a truly small load compares like with like."""
     tree, sim = trees[order], clamped[order]
     C = MATERIALS[material]
-    sim.model.constants_C.from_numpy(np.asarray(C)[None])
-    sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(C).max()]))
+    sim.model.set_one_material(np.asarray(C))
     try:
         fixed = sim.model.fixed
         X = tree.vertex_rest
@@ -280,8 +279,7 @@ def test_static_solution_matches_scikit_fem_on_the_same_mesh(trees, clamped, ord
             assert ratio < 1e-3, f"{order} level {level} {material}: residual {ratio:.2e} of the load"
     finally:
         iso = MATERIALS["isotropic"]
-        sim.model.constants_C.from_numpy(np.asarray(iso)[None])
-        sim.model.constants_stiffness.from_numpy(np.array([np.linalg.eigvalsh(iso).max()]))
+        sim.model.set_one_material(np.asarray(iso))
 
 
 # ------------------------------------------------------------------ kernel = numpy twin, and its convergence
