@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 
-.PHONY: demo test bench bench-adaptive info clean
+.PHONY: demo test fuzz bench bench-adaptive info clean
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
+
+# random valid and invalid scenes run for a few frames each, over every field layout: make fuzz N=1000
+N ?= 200
+fuzz: $(STAMP)
+	$(PY) tests/fuzz_runs.py --count $(N)
 
 bench: $(STAMP)
 	$(PY) bench/run.py

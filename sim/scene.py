@@ -281,10 +281,10 @@ class Levels:
                  f"{' or '.join(repr(e) for e in ELEMENTS)} expected, got {self.element!r}")
         for name in ("uniform_level", "max_level"):
             value = getattr(self, name)
-            _require(lambda: value is None or 0 <= value < self.count, f"Levels.{name}",
-                     f"must lie in 0..{self.count - 1} or be None, got {value}")
-        _require(lambda: 0 <= self.start_level < self.count, "Levels.start_level",
-                 f"must lie in 0..{self.count - 1}, got {self.start_level}")
+            _require(lambda: value is None or (int(value) == value and 0 <= value < self.count), f"Levels.{name}",
+                     f"an integer in 0..{self.count - 1} or None expected, got {value}")
+        _require(lambda: int(self.start_level) == self.start_level and 0 <= self.start_level < self.count,
+                 "Levels.start_level", f"an integer in 0..{self.count - 1} expected, got {self.start_level}")
         _require(lambda: self.max_level is None or self.start_level <= self.max_level, "Levels.start_level",
                  f"{self.start_level} is above max_level {self.max_level}: adaptive runs start at or below it")
         _require(lambda: 0 < self.linear_tol < 1, "Levels.linear_tol", f"must lie in (0, 1), got {self.linear_tol}")

@@ -28,6 +28,7 @@ from sim.prescribed import Prescribed
 from sim.pressure import PressureForces
 from sim.state import State
 from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
+from sim.timestep import equal_steps
 
 # Active tets up to which a CPU run takes its steps serially, several per launch: below it a
 # launch (~60 us) and a thread-pool hand-off per loop (~15 us) cost more than the second thread
@@ -160,29 +161,28 @@ class Simulator:
         return switched
 
     def advance_to(self, end_time):
-        """Steps until ``end_time`` (s), the last one shortened to land on it, with a switching
-        pass before every switch_interval-th step, as ``step`` would. Returns (steps taken,
-        SwitchResult summed over the passes).
-
-        The steps with one dt between two passes go to the device together: on the CPU a
-        small active set takes them in one serial launch (advance_serial), since a launch
-        costs more than a step of a few hundred elements; otherwise one launch a step."""
+        """Steps until ``end_time`` (s) in equal steps, as few as the stable dt allows (not full
+        steps and a short last one: sim.timestep.equal_steps), with a switching pass before
+        every switch_interval-th step, as ``step`` would. Returns (steps taken, SwitchResult
+        summed over the passes). The steps with one dt between two passes go to the device
+        together: on the CPU a small active set takes them in one serial launch (advance_serial),
+        since a launch costs more than a step of a few hundred elements; else one launch a step.
+        Steps of the same dt from one call to the next are what keeps the energy bounded."""
         taken, refined, coarsened = 0, 0, 0
+        limit, left = None, 0   # the dt limit the rest of the interval is split for, and its steps left
         while self.time < end_time - 1e-12:
             switched = self._pass_if_due()
             refined += switched.refined
             coarsened += switched.coarsened
-            dt = self.time_stepping.dt_for(self.finest_active_level)   # after the pass: a refinement shortens it
-            # Full steps up to the next pass or the end (the clock adds up as step by step).
-            full, clock, room = 0, self.time, self._steps_to_next_pass()
-            while full < room and end_time - clock >= dt:
+            if self.time_stepping.dt_for(self.finest_active_level) != limit:   # the first, or a level changed
+                limit = self.time_stepping.dt_for(self.finest_active_level)
+                left, dt = equal_steps(end_time - self.time, limit)
+            full, clock = min(left, self._steps_to_next_pass()), self.time
+            for _ in range(full):   # the clock adds up as step by step
                 clock += dt
-                full += 1
-            if full == 0:   # what is left is shorter than a step
-                full, dt = 1, end_time - self.time
-                clock = self.time + dt
+            left -= full
             self.advance(dt, full)
-            self.time = clock
+            self.time = end_time if left == 0 else clock
             self.step_count += full
             taken += full
         return taken, SwitchResult(refined, coarsened)

@@ -1,5 +1,6 @@
 """The stable explicit time step of each level (DESIGN.md 3, 3.1), computed once at set-up,
 and what a run of a given length costs in steps."""
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,3 +104,18 @@ def run_cost(simulated, dt_low_level, dt_high_level, elements_low, elements_high
     steps_low, steps_high = (int(np.ceil(simulated / dt)) for dt in (dt_low_level, dt_high_level))
     return RunCost(simulated, steps_low, steps_high, steps_low * (STEP_OVERHEAD_S + per_element * elements_low),
                    steps_high * (STEP_OVERHEAD_S + per_element * elements_high))
+
+
+def equal_steps(duration, dt_limit):
+    """(count, dt): the fewest equal steps no longer than dt_limit (s) that make up ``duration``.
+
+    Equal, rather than full steps of dt_limit and a short last one: a short step at the end of
+    every frame modulates dt with the frame's period, and that periodic modulation pumps energy
+    into the highest modes (a parametric instability of symplectic Euler). Measured on the free,
+    undamped, bent quadratic block at level 1 (192 tets, dt_safety 0.4, 8,000 steps): the energy
+    rose 1.9 % with the short steps, at any amplitude (it is linear), and stays within 1.2e-4 with
+    equal ones. (1 - 1e-12): a duration that is a whole number of dt_limit, but for round-off,
+    takes that number of steps.
+    """
+    count = max(1, math.ceil(duration / dt_limit * (1 - 1e-12)))
+    return count, duration / count

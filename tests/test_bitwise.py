@@ -5,7 +5,8 @@ default before issue 13; it was recorded before the ``sim/`` restructuring (issu
 again after the momentum correction of switches (issue 15) and after the like-with-like
 level selection condition (issue 14: the homogeneous cantilever's ranges are unbounded,
 so only the recovery indicator refines it) and the energy-norm recovery indicator (issue 15), and when the step after a switching
-pass took the dt of the finer level it may have made (issue 16's batched steps). It must keep coming out bitwise: a change that
+pass took the dt of the finer level it may have made (issue 16's batched steps), and when frames
+were split into equal steps (issue 18: a short last step a frame pumped the highest modes). It must keep coming out bitwise: a change that
 alters any result of the linear path shows up here. Bitwise holds for one build on one
 processor (Taichi compiles with fast math for the host's instruction set), so on another
 processor the run is compared with a tolerance instead, and the test says so. Regenerate

@@ -26,7 +26,7 @@ from hierarchy.mesh import MeshError, box_mesh
 from hierarchy.tree import build_hierarchy, validate_tet_mesh
 from sim.body import body_materials, build_tree
 from sim.loading import UserError, load_scene
-from sim.materials import MaterialError, anisotropic, isotropic, orthotropic
+from sim.materials import MaterialError, anisotropic, isotropic, orthotropic, orthotropic_stiffness
 from sim.runner import prepare_body
 from sim.timestep import stable_dt_per_level
 from sim.scene import Box, Levels, Regions, Scene, SceneError, Simulation, Sphere, TetMesh, fixed_mask
@@ -35,7 +35,7 @@ SEED = 9
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow in the huge-coordinate cases
 SCENE_CASES = 260
 MESH_CASES = 260
-CASE_SECONDS = 3.0   # no single case may take longer (a hang shows up as a failure, not a stall)
+CASE_SECONDS = 30.0  # no single case may take longer (a hang shows up as a failure, not a stall); ~1 s alone
 CLEAN = (SceneError, MeshError, MaterialError)
 NAN, INF = float("nan"), float("inf")
 
@@ -46,21 +46,25 @@ def pick(rng, options):
 
 
 BAD_RATE = [0.0]  # set per case: only the one part of a scene chosen to be broken gets bad values
+# What the scene being built drew: "bad" values (each one makes the scene invalid) and "either"
+# (a mesh mutation whose validity the generator does not know), so each case knows its outcome.
+DRAWN = collections.Counter()
 
 
 def maybe_bad(rng, good, bad):
     """``good()``, or with probability BAD_RATE one of ``bad`` (wrong sign, NaN, inf, wrong type...)."""
-    return pick(rng, bad) if rng.random() < BAD_RATE[0] else good()
+    if rng.random() < BAD_RATE[0]:
+        DRAWN["bad"] += 1
+        return pick(rng, bad)
+    return good()
 
 
 def log_uniform(rng, lo, hi):
     return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 
-BAD_REALS = [0.0, -1.0, NAN, INF, -INF, "1.0", None, 1e300]
-# What sim/materials.py refuses cleanly today; the rest (wrong types, NaN viscosity) is in
-# test_material_constructors_fail_cleanly below, a known failure of that module.
-BAD_MATERIAL_REALS = [0.0, -1.0, NAN, INF, -INF, 1e300]
+BAD_REALS = [0.0, -1.0, NAN, INF, -INF, "1.0", None]   # (a frame time of 1e300 s is refused by the Run's step count)
+BAD_MATERIAL_REALS = [0.0, -1.0, NAN, INF, -INF, 1e300, "1e6", None]
 
 
 def random_material(rng):
@@ -69,16 +73,21 @@ def random_material(rng):
         return isotropic(E=maybe_bad(rng, lambda: log_uniform(rng, 1e2, 1e10), BAD_MATERIAL_REALS),
                          nu=maybe_bad(rng, lambda: float(rng.uniform(-0.99, 0.49)), [0.5, -1.0, 0.7, NAN]),
                          density=maybe_bad(rng, lambda: log_uniform(rng, 1.0, 2e4), BAD_MATERIAL_REALS),
-                         shear_viscosity=maybe_bad(rng, lambda: log_uniform(rng, 1e-3, 1e2), [-1.0, 0.0]))
+                         shear_viscosity=maybe_bad(rng, lambda: log_uniform(rng, 1e-3, 1e2), [-1.0, NAN, 1e20]))
     if kind < 0.85:
         E = [log_uniform(rng, 1e4, 1e8) for _ in range(3)]
         G = [log_uniform(rng, 1e4, 1e8) for _ in range(3)]
         nus = [float(rng.uniform(-0.2, 0.6 if BAD_RATE[0] else 0.3)) for _ in range(3)]  # large: not definite
+        try:   # E's four decades apart make even small Poisson ratios indefinite: the case must know
+            orthotropic_stiffness(*E, *nus, *G)
+        except MaterialError:
+            DRAWN["bad"] += 1
         return orthotropic(*E, *nus, *G, density=maybe_bad(rng, lambda: 1000.0, BAD_MATERIAL_REALS))
     # a random 6x6: SPD, or broken (asymmetric, indefinite, NaN, wrong shape)
     A = rng.normal(size=(6, 6))
     C = A @ A.T * 1e6 + np.eye(6) * 1e5
     broken = pick(rng, ["asymmetric", "indefinite", "nan", "shape"]) if rng.random() < BAD_RATE[0] else "none"
+    DRAWN["bad"] += broken != "none"
     if broken == "asymmetric":
         C[0, 1] += 1e6
     elif broken == "indefinite":
@@ -101,12 +110,14 @@ def random_geometry(rng):
                    origin=maybe_bad(rng, lambda: tuple(rng.uniform(-5, 5, size=3)), [(NAN, 0, 0), (0, 0)]))
     if kind < 0.8:
         radius = maybe_bad(rng, lambda: log_uniform(rng, 0.05, 2.0), [0.0, -0.1, NAN, INF, "0.2"])
-        ratio = rng.uniform(0.6, 2.5)  # voxels per radius: bounded so voxelizing stays quick
+        ratio = rng.uniform(1.0, 2.5)  # voxels per radius: at least one (pitch <= radius), few so voxelizing stays quick
         pitch = maybe_bad(rng, lambda: radius / ratio if isinstance(radius, float) and math.isfinite(radius) else 0.1,
                           [0.0, -0.05, NAN, 1e9, 1e-9])
         return Sphere(radius=radius, pitch=pitch, center=maybe_bad(rng, lambda: (0.0, 1.0, 0.0), [(NAN, 0, 0), (0,)]),
                       subdivisions=maybe_bad(rng, lambda: int(rng.integers(0, 3)), [-1, 2.5, 9]))
-    return TetMesh(*random_mesh(rng)[1:])
+    name, vertices, tets = random_mesh(rng)
+    DRAWN[{"build": "good", "error": "bad", "either": "either"}[MUTATIONS[name][0]]] += 1
+    return TetMesh(vertices, tets)
 
 
 def random_simulation(rng):
@@ -154,6 +165,7 @@ def scene_case(rng):
         BAD_RATE[0] = 0.5 if part == broken_part else 0.0
 
     def build():
+        DRAWN.clear()
         r = np.random.default_rng(seed)
         broken("material")
         material = random_material(r)
@@ -163,6 +175,7 @@ def scene_case(rng):
                                          [lambda X: np.full(len(X), 5),               # index out of range
                                           lambda X: np.zeros(3, dtype=int)]))         # wrong shape
         deep = r.random() < 0.05  # 8 levels of a 4 x 4 x 4 box: refused from the estimate, never built
+        DRAWN["bad"] += deep
         broken("geometry")
         geometry = Box(cells=(4, 4, 4)) if deep else random_geometry(r)
         broken("simulation")
@@ -391,7 +404,9 @@ def test_fuzz_inputs_build_or_fail_cleanly(tmp_path, capsys):
     rng = np.random.default_rng(SEED)
     results = []  # (group, description, expected, outcome, message, seconds)
     for i in range(SCENE_CASES):
-        results.append(("scene", f"scene case {i}", "either", *classify(scene_case(rng))))
+        outcome = classify(scene_case(rng))
+        expected = "either" if DRAWN["either"] else "error" if DRAWN["bad"] else "build"
+        results.append(("scene", f"scene case {i}", expected, *outcome))
     for i in range(MESH_CASES):
         name, expected, build = mesh_case(rng)
         results.append(("mesh", f"mesh case {i}: {name}", expected, *classify(build)))
@@ -414,12 +429,14 @@ def test_fuzz_inputs_build_or_fail_cleanly(tmp_path, capsys):
             problems.append(f"{description}: took {seconds:.1f} s")
 
     counts = collections.Counter((group, outcome) for group, _, _, outcome, _, _ in results)
+    expectations = collections.Counter((group, expected) for group, _, expected, _, _, _ in results)
     by_mutation = collections.Counter((d.split(": ", 1)[1], o) for g, d, _, o, _, _ in results if g == "mesh")
     with capsys.disabled():
         print(f"\nfuzz: {len(results)} cases in {sum(r[5] for r in results):.1f} s "
               f"(slowest {max(r[5] for r in results):.2f} s)")
         for (group, outcome), n in sorted(counts.items()):
             print(f"  {group:7s} {outcome:24s} {n}")
+        print("  expected: " + ", ".join(f"{group} {expected} {n}" for (group, expected), n in sorted(expectations.items())))
         for (mutation, outcome), n in sorted(by_mutation.items()):
             print(f"  mesh: {mutation:26s} {outcome:14s} {n}")
     assert not problems, f"{len(problems)} of {len(results)} fuzz cases misbehaved:\n" + "\n".join(problems[:40])
@@ -427,6 +444,7 @@ def test_fuzz_inputs_build_or_fail_cleanly(tmp_path, capsys):
     outcomes = {outcome for _, outcome in counts}
     assert {"built", "SceneError", "MeshError", "MaterialError", "UserError"} <= outcomes, outcomes
     assert counts[("scene", "built")] >= 20, counts
+    assert expectations[("scene", "build")] >= 20 and expectations[("scene", "error")] >= 20, expectations
 
 
 @pytest.mark.parametrize("cells, levels", [((10 ** 5,) * 3, 1), ((4, 4, 4), 8)])
@@ -471,3 +489,28 @@ def test_material_constructors_fail_cleanly():
         if outcome.startswith("ESCAPED") or outcome == "built":
             escaped.append(f"{name}: {outcome} {message}")
     assert not escaped, "\n".join(escaped)
+
+
+# ------------------------------------------------------------------ fuzzing that runs the simulation
+RUN_SEED = 18
+RUN_CASES = 40   # the sample that fits about 2 minutes on 2 cores once its 4 layouts are compiled
+
+
+def test_fuzz_runs_give_each_scene_the_outcome_its_input_must_have(capsys):
+    """Random scene files run for a few frames through main.main (tests/fuzz_runs.py): every
+    valid one exits 0 with a stats row per frame (or 3 with a one-line diagnosis), every one
+    with a field broken exits 2 with one line naming the file and the field; no traceback, no
+    hang. ``make fuzz N=1000`` runs more cases, over every field layout."""
+    from tests.fuzz_runs import SUITE_LAYOUTS, outcome_table, run_fuzz
+
+    results = run_fuzz(RUN_CASES, seed=RUN_SEED, layouts=SUITE_LAYOUTS, log=lambda line: None)
+    with capsys.disabled():
+        print("\n" + outcome_table(results))
+    problems = [f"{case.describe()}: {problem}" for case, _, problem in results if problem]
+    assert not problems, "\n".join(problems)
+    valid = [outcome for case, outcome, _ in results if case.broken is None]
+    broken_parts = {case.broken.split(".")[0] for case, _, _ in results if case.broken}
+    # the sample must reach what it claims to test: runs of every layout, and broken fields of each kind
+    assert sum(outcome.status == 0 for outcome in valid) >= 15, outcome_table(results)
+    assert {case.layout for case, _, _ in results if case.broken is None} == set(SUITE_LAYOUTS)
+    assert {"material", "simulation", "levels"} <= broken_parts, broken_parts

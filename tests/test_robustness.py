@@ -492,7 +492,7 @@ def test_ten_thousand_adaptive_steps_keep_the_cut_and_bound_the_energy(body, req
     assert result["final"] < ENERGY_RISE, result
 
 
-def free_block(levels):
+def free_block(levels, material=None, damping=0.0):
     """A free, undamped 4 x 1 x 1 block (no gravity, ground or viscosity) given a sine bend of
     2 cm with its cross sections turned with it (Euler-Bernoulli: u = -(y - y_c) v'(x)) and let
     go: it vibrates mostly in its first bending mode, energy traded between kinetic and elastic.
@@ -502,8 +502,8 @@ def free_block(levels):
     from sim.scene import Box, Scene, Simulation
 
     scene = Scene(name="free_block", geometry=Box(cells=(4, 1, 1), size=(1.0, 0.25, 0.25)),
-                  material=isotropic(E=1.0e6, nu=0.3, density=1000.0),
-                  simulation=Simulation(gravity=(0.0, 0.0, 0.0)), levels=levels)
+                  material=material or isotropic(E=1.0e6, nu=0.3, density=1000.0),
+                  simulation=Simulation(gravity=(0.0, 0.0, 0.0), velocity_damping=damping), levels=levels)
     run = Run(scene, cache_dir=None, log=lambda line: None)
     X = run.tree.vertex_rest
     amplitude = 0.02
@@ -513,23 +513,29 @@ def free_block(levels):
     return run
 
 
-UNDAMPED_BAND = 0.02   # |E(t) - E(0)| / E(0) of the shadow energy at every frame end, both sides
-UNDAMPED_DRIFT = 0.015  # mean over the last tenth of the frames minus the first tenth's, / E(0)
+def shadow_energy(run, energy):
+    """K + U + dt/2 v . f(x): what symplectic Euler (kick, then drift) conserves exactly for a
+    linear system; K + U alone swings by up to omega dt / 2 of each mode's energy between frame
+    ends (0.4 for the highest modes at dt_safety 0.4), which would hide a real drift. energy:
+    a FrameStats.energy of the current state. (f includes the viscous forces, whose v . f <= 0.)"""
+    snap = run.snapshot()
+    dof = snap.vertex_used & ~snap.vertex_hanging
+    force = run.sim.constrained_forces()
+    work = float(np.sum(snap.v[dof].astype(np.float64) * force[dof]))
+    return energy["kinetic"] + energy["elastic"] + 0.5 * run.current_dt() * work
 
 
-# Measured (f32, 2 cores): one level (24 quadratic tets), 10,017 steps: shadow energy within
-# -1.65 .. +1.76 % of its start, drift -1.05 % (K + U alone: -2.6 .. +6.7 %); over 1 s the band
-# shrinks 4x when dt halves (an O(dt^2) error of the nonlinear terms) and is the same in f64.
-# Adaptive (all 24 refined at the first pass, then steady at 192 tets): the energy rises to
-# +26 % (drift +21 %). Not the switching: a uniform level-1 run of the same body (f64) rises
-# too, +0.16 / +0.31 / +1.1 % of its shadow energy after 2,120 / 4,240 / 6,360 steps, and keeps
-# rising, while at dt_safety 0.2 it stays within 1.5e-4 over the same simulated time. A weak
-# instability of the 192-tet quadratic body at the default dt_safety 0.4, which the element
-# eigenvalue bound says is stable for the linearised system: open (issue 18's closing note),
-# so that case is a strict xfail.
-@pytest.mark.parametrize("adaptive", [False, pytest.param(True, marks=pytest.mark.xfail(
-    strict=True, reason="quadratic level 1 gains energy at dt_safety 0.4 (26 % over 10,000 steps; issue 18)"))],
-    ids=["one_level", "adaptive"])
+UNDAMPED_BAND = 2e-3    # |E(t) - E(0)| / E(0) of the shadow energy at every frame end, both sides
+UNDAMPED_DRIFT = 1e-3   # mean over the last tenth of the frames minus the first tenth's, / E(0)
+
+
+# Measured (f32, 2 cores), 10,000 steps: one level (24 quadratic tets) within -2.0e-4 .. +3.8e-4
+# of its start, drift +3.1e-4 (K + U alone: -2.0 .. +5.4 %); adaptive (all 24 refined at the
+# first pass, then steady at 192 tets) within -8.9e-5 .. +8.7e-5, drift -3.6e-5. Until each
+# frame was split into equal steps (sim.timestep.equal_steps), a short last step per frame
+# modulated dt periodically and pumped the highest modes: -1.7 .. +1.8 % at one level, +26 %
+# adaptive, at any amplitude, so this test was a strict xfail.
+@pytest.mark.parametrize("adaptive", [False, True], ids=["one_level", "adaptive"])
 def test_undamped_energy_stays_in_a_band_without_drift(taichi_f32, adaptive):
     """10,000 undamped steps: the total energy at every frame end lies within UNDAMPED_BAND of
     its start on both sides (a dissipating run fails this as surely as a gaining one), and its
@@ -541,23 +547,13 @@ def test_undamped_energy_stays_in_a_band_without_drift(taichi_f32, adaptive):
     levels = Levels(count=2, recovery_tol=0.05) if adaptive else Levels(count=1)
     run = free_block(levels)
 
-    def shadow_energy(energy):
-        """K + U + dt/2 v . f(x): what symplectic Euler (kick, then drift) conserves exactly for
-        a linear system; K + U alone swings by up to omega dt / 2 of each mode's energy between
-        frame ends (0.4 for the highest modes at dt_safety 0.4), which would hide a real drift."""
-        snap = run.snapshot()
-        dof = snap.vertex_used & ~snap.vertex_hanging
-        force = run.sim.constrained_forces()
-        work = float(np.sum(snap.v[dof].astype(np.float64) * force[dof]))
-        return energy["kinetic"] + energy["elastic"] + 0.5 * run.current_dt() * work
-
     totals, naive, kinetic, switches = [], [], [], 0
-    E0 = shadow_energy(run.energy_and_momentum())
+    E0 = shadow_energy(run, run.energy_and_momentum())
     while run.step_count < LONG_STEPS:
         stats = run.advance_frame()
         run.check_health(stats)
         switches += stats.refinements + stats.coarsenings
-        totals.append(shadow_energy(stats.energy))
+        totals.append(shadow_energy(run, stats.energy))
         naive.append(stats.energy["kinetic"] + stats.energy["elastic"])
         kinetic.append(stats.energy["kinetic"])
     print(f"K + U alone: {np.min(naive) / E0 - 1:+.2e} .. {np.max(naive) / E0 - 1:+.2e}")
@@ -571,6 +567,38 @@ def test_undamped_energy_stays_in_a_band_without_drift(taichi_f32, adaptive):
     assert np.abs(relative).max() < UNDAMPED_BAND, (relative.min(), relative.max())
     assert abs(drift) < UNDAMPED_DRIFT, drift
     assert max(kinetic) > 0.3 * E0, "the block hardly moved: nothing was traded"
+
+
+DAMPED_FRAMES = 30   # 1 s: the first bending mode (51 rad/s) rings about 8 times
+DAMPING_RATIO = 0.04   # of the first bending mode, by each kind of damping below
+
+
+@pytest.mark.parametrize("kind", ["viscosity", "velocity_damping"])
+def test_damped_energy_falls_from_frame_to_frame(taichi_f32, kind):
+    """The bent free block of the undamped test with damping: a Kelvin-Voigt shear viscosity
+    (stiffness-proportional: eta = 2 zeta mu / omega_1) or mass-proportional velocity damping
+    (c = 2 zeta omega_1), each giving the first bending mode a damping ratio of 4 %. The shadow
+    energy at each frame end is below the previous frame's (a gain anywhere fails, and so would
+    an undamped run, whose shadow energy wanders by up to 4e-4 either way), and the run loses
+    most of its energy (exp(-2 zeta omega_1 t) = 1.7 % of the first mode's would be left)."""
+    from sim.materials import isotropic
+    from sim.scene import Levels
+
+    omega, shear_modulus = 51.0, 1.0e6 / 2.6   # rad/s, free-free Euler-Bernoulli; Pa
+    material = isotropic(E=1.0e6, nu=0.3, density=1000.0,
+                         shear_viscosity=2 * DAMPING_RATIO * shear_modulus / omega if kind == "viscosity" else 0.0)
+    run = free_block(Levels(count=1), material, damping=2 * DAMPING_RATIO * omega if kind == "velocity_damping" else 0.0)
+    energies = [shadow_energy(run, run.energy_and_momentum())]
+    for _ in range(DAMPED_FRAMES):
+        stats = run.advance_frame()
+        run.check_health(stats)
+        energies.append(shadow_energy(run, stats.energy))
+    energies = np.array(energies)
+    change = np.diff(energies) / energies[:-1]
+    print(f"{kind}: {run.step_count} steps, energy left {energies[-1] / energies[0]:.3f}, "
+          f"frame-to-frame change {change.min():+.3f} .. {change.max():+.3f}")
+    assert np.all(change < 0), f"frames {np.flatnonzero(change >= 0) + 1} gained energy: {change}"
+    assert energies[-1] < 0.2 * energies[0], energies[-1] / energies[0]
 
 
 # ------------------------------------------------------------------ 3. interrupts
