@@ -96,6 +96,20 @@ def evaluate(label, value, t, what, size=3):
     return vector
 
 
+def check_start_clear(colliders, points, field_names, length):
+    """SceneError unless every point (N, 3) m, the body's free vertices at rest, lies outside
+    every collider at t = 0: a body that starts inside one is pushed out by its contact in one
+    step, and so violently that the run diverges (the run fuzzer found it). field_names: the
+    scene field to name per collider; length: the body's size (m), for a round-off tolerance."""
+    for collider, field_name in zip(colliders, field_names):
+        depth = collider.depth(points, 0.0)
+        inside = depth > 1e-6 * length
+        if inside.any():
+            raise _scene_error(f"{field_name}: at t = 0 s {inside.sum()} of the body's free vertices lie inside "
+                               f"{type(collider).__name__} {collider.name!r}, up to {depth.max():.3g} m deep; "
+                               f"start it clear of the body")
+
+
 @dataclass(frozen=True)
 class SphereCollider(_Collider):
     """A rigid sphere of ``radius`` (m) centred at ``motion``."""
@@ -106,6 +120,10 @@ class SphereCollider(_Collider):
         _check(lambda: np.isfinite(self.radius) and self.radius > 0, f"SphereCollider {self.name!r}.radius",
                f"a positive radius (m) expected, got {self.radius}")
         self._check_common()
+
+    def depth(self, points, t):
+        """(N,) how deep each point (N, 3) m lies inside at time t, m (negative: outside)."""
+        return self.radius - np.linalg.norm(points - self.position(t), axis=1)
 
 
 @dataclass(frozen=True)
@@ -119,6 +137,10 @@ class BoxCollider(_Collider):
                f"three positive half edge lengths (m) expected, got {self.half_size}")
         self._check_common()
 
+    def depth(self, points, t):
+        """(N,) distance of each point (N, 3) m inside to the nearest face at time t, m (negative: outside)."""
+        return (np.asarray(self.half_size, dtype=np.float64) - np.abs(points - self.position(t))).min(axis=1)
+
 
 @dataclass(frozen=True)
 class PlaneCollider(_Collider):
@@ -131,6 +153,10 @@ class PlaneCollider(_Collider):
         _check(lambda: _finite3(self.normal) and np.linalg.norm(self.normal) > 0, f"PlaneCollider {self.name!r}.normal",
                f"a non-zero direction (3,) expected, got {self.normal}")
         self._check_common()
+
+    def depth(self, points, t):
+        """(N,) how far each point (N, 3) m lies behind the plane at time t, m (negative: in front)."""
+        return (self.position(t) - points) @ self.unit_normal
 
     @property
     def unit_normal(self):

@@ -12,7 +12,7 @@ import taichi as ti
 
 from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
-from sim.colliders import PointLoad, SurfacePressure, held_components
+from sim.colliders import GROUND_NAME, PointLoad, SurfacePressure, check_start_clear, held_components
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
 from sim.prescribed import prescribed_groups
@@ -93,11 +93,15 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     """Tree, materials and precomputed coarse constants of a scene (no Taichi needed).
 
     cache_dir: the precompute cache folder; DEFAULT_CACHE: default_cache_dir(); None: no cache.
-    The cheap checks of the scene (fixed set, materials) run before the precompute.
+    The cheap checks of the scene (fixed set, materials, colliders clear of the body) run before the precompute.
     """
     tree = build_tree(scene, scene_dir, log)
     materials = body_materials(scene, tree)
-    fixed_mask(scene, tree.vertex_rest)
+    fixed = fixed_mask(scene, tree.vertex_rest)
+    colliders = scene.all_colliders
+    check_start_clear(colliders, tree.vertex_rest[~fixed], [   # the ground's name is reserved (Scene checks it)
+        "Simulation.ground_height" if collider.name == GROUND_NAME else f"{type(collider).__name__} {collider.name!r}.motion"
+        for collider in colliders], float(np.ptp(tree.vertex_rest, axis=0).max()))
     if cache_dir == DEFAULT_CACHE:
         cache_dir = default_cache_dir()
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,

@@ -20,9 +20,10 @@ the level count, the element order, the mode and the colliders fix (the constant
 padded to a power of two rows, sim.model.constants_capacity): every material, size, load and
 threshold of one layout reuses the compiled kernels from Taichi's offline cache. The suite
 (tests/test_fuzz.py) draws from SUITE_LAYOUTS only, so its sample compiles 4 layouts once;
-``make fuzz N=1000`` draws from all 48 and prints an outcome table.
+``make fuzz N=1000`` draws from all 72 and prints an outcome table.
 
     python tests/fuzz_runs.py --count 1000 [--seed 18] [--layouts suite]
+    python tests/fuzz_runs.py --seed 18 --only 40     # reproduce case 40: its scene file is kept
 """
 import argparse
 import collections
@@ -144,6 +145,7 @@ class Case:
     parts: dict                 # name -> (constructor, {keyword: source text})
     extra: str                  # further Scene fields, source text
     mesh: tuple | None          # (vertices, tets) of the tet mesh file, if any
+    box: tuple                  # the body's bounding box (lo, hi), m
     broken: str | None = None   # "part.keyword" made invalid, or None
     expect: tuple = ()          # what the error line must say
 
@@ -153,36 +155,40 @@ class Case:
 
 
 def random_geometry(rng, kind):
-    """(constructor, kwargs, lowest y, smallest level-0 edge, mesh arrays or None)."""
+    """(constructor, kwargs, bounding box (lo, hi) of the body, m, smallest level-0 edge, mesh arrays or None)."""
     y0 = float(rng.uniform(-0.5, 1.0))
     if kind == "bar":
-        size = (log_uniform(rng, 0.1, 2.0),) + tuple(log_uniform(rng, 0.03, 0.5) for _ in range(2))
-        kw = dict(cells="(2, 1, 1)", size=fmt(size), origin=fmt((rng.uniform(-1, 1), y0, rng.uniform(-1, 1))))
-        return "Box", kw, y0, min(size[0] / 2, *size[1:]), None
+        size = np.array((log_uniform(rng, 0.1, 2.0),) + tuple(log_uniform(rng, 0.03, 0.5) for _ in range(2)))
+        origin = np.array((rng.uniform(-1, 1), y0, rng.uniform(-1, 1)))
+        kw = dict(cells="(2, 1, 1)", size=fmt(size), origin=fmt(origin))
+        return "Box", kw, (origin, origin + size), min(size[0] / 2, *size[1:]), None
     if kind == "block":
-        size = tuple(log_uniform(rng, 0.05, 1.0) for _ in range(3))
-        kw = dict(cells="(1, 1, 1)", size=fmt(size), origin=fmt((0.0, y0, 0.0)), cube_split="'five'")
-        return "Box", kw, y0, min(size), None
+        size, origin = np.array([log_uniform(rng, 0.05, 1.0) for _ in range(3)]), np.array((0.0, y0, 0.0))
+        kw = dict(cells="(1, 1, 1)", size=fmt(size), origin=fmt(origin), cube_split="'five'")
+        return "Box", kw, (origin, origin + size), min(size), None
     if kind == "ball":
         radius = log_uniform(rng, 0.02, 1.0)
         # the ratio and a centre on the voxel grid fix the voxel count: every radius shares one layout
         pitch = radius / 1.2
         centre = pitch * round((y0 + radius) / pitch)
         kw = dict(radius=fmt(radius), pitch=fmt(pitch), center=fmt((0.0, centre, 0.0)))
-        return "Sphere", kw, centre - radius - pitch, pitch, None   # voxels reach up to a pitch past the sphere
+        reach = radius + pitch   # voxels reach up to a pitch past the sphere
+        return "Sphere", kw, (np.array((-reach, centre - reach, -reach)), np.array((reach, centre + reach, reach))), pitch, None
     from hierarchy.mesh import box_mesh
 
     vertices, tets = box_mesh((2, 2, 1), (1.0, 1.0, 0.5))
     vertices = vertices + rng.uniform(-0.08, 0.08, size=vertices.shape) * 0.5   # jittered, still valid
     scale = log_uniform(rng, 0.05, 2.0)
-    kw = dict(path="'mesh.vtu'", scale=fmt(scale), offset=fmt((0.0, y0 - vertices[:, 1].min() * scale, 0.0)))
+    offset = np.array((0.0, y0 - vertices[:, 1].min() * scale, 0.0))
+    kw = dict(path="'mesh.vtu'", scale=fmt(scale), offset=fmt(offset))
     edges = [np.linalg.norm(vertices[t[a]] - vertices[t[b]]) for t in tets for a in range(4) for b in range(a)]
-    return "TetMesh.from_file", kw, y0, min(edges) * scale, (vertices, tets)
+    box = (vertices.min(axis=0) * scale + offset, vertices.max(axis=0) * scale + offset)
+    return "TetMesh.from_file", kw, box, min(edges) * scale, (vertices, tets)
 
 
 def random_case(rng, number, layouts):
     geometry, count, element, mode, colliders = layout = layouts[int(rng.integers(len(layouts)))]
-    constructor, geometry_kw, bottom, edge, mesh = random_geometry(rng, geometry)
+    constructor, geometry_kw, (lo, hi), edge, mesh = random_geometry(rng, geometry)
     h = edge / 2 ** (count - 1) / (2 if element == "quadratic" else 1)   # node spacing at the finest level
     if rng.random() < 0.2:
         first, second = random_material(rng, h), random_material(rng, h)
@@ -205,12 +211,13 @@ def random_case(rng, number, layouts):
                                          "lambda X: X[:, 1] <= X[:, 1].min() + 1e-9"])
     extra = ""
     if colliders != "none":
-        simulation["ground_height"] = fmt(bottom - log_uniform(rng, 1e-3, 0.5) * edge)
+        simulation["ground_height"] = fmt(lo[1] - log_uniform(rng, 1e-3, 0.5) * edge)
         simulation["ground_friction"] = fmt(rng.uniform(0, 1.5))
-    if colliders == "ground+sphere":
+    if colliders == "ground+sphere":   # beside the body, clear of it (a start inside is refused)
         radius = log_uniform(rng, 0.2, 2.0) * edge
+        centre = (hi[0] + radius + log_uniform(rng, 1e-3, 0.5) * edge, rng.uniform(lo[1], hi[1]), rng.uniform(lo[2], hi[2]))
         extra = (f"\n    colliders=(SphereCollider(name='tool', radius={fmt(radius)}, mu={fmt(rng.uniform(0, 1))}, "
-                 f"motion={fmt((rng.uniform(-0.5, 0.5), bottom + radius + rng.uniform(0, 2) * edge, 0.0))}),),")
+                 f"motion={fmt(centre)}),),")
     levels = dict(count=fmt(count), element=repr(element), mode=repr(mode),
                   start_level=fmt(int(rng.integers(count))), linear_tol=fmt(rng.uniform(0.01, 0.3)),
                   coarsen_tol=fmt(rng.uniform(0.05, 1.0)), hysteresis=fmt(rng.uniform(0.2, 1.0)),
@@ -218,7 +225,7 @@ def random_case(rng, number, layouts):
                   switch_interval=fmt(int(rng.integers(1, 17))), precompute_samples=fmt(int(rng.integers(4, 13))))
     parts = dict(geometry=(constructor, geometry_kw), material=("", dict(source=material.source)),
                  simulation=("Simulation", simulation), levels=("Levels", levels))
-    return Case(number, layout, parts, extra, mesh)
+    return Case(number, layout, parts, extra, mesh, (lo, hi))
 
 
 # ------------------------------------------------------------------ breaking one field
@@ -264,6 +271,8 @@ BREAKS = [
     ("geometry", "path", ["'missing.vtu'"], ["missing.vtu"]),
     ("extra", "colliders", ["(SphereCollider(name='tool', radius=-0.1),)"], ["SphereCollider 'tool'.radius"]),
     ("extra", "colliders", ["(PlaneCollider(name='ground'),)"], ["names must differ"]),
+    ("extra", "colliders", ["INSIDE"], ["SphereCollider 'tool'.motion", "lie inside", "start it clear"]),
+    ("simulation", "ground_height", ["ABOVE"], ["Simulation.ground_height", "lie inside", "start it clear"]),
 ]
 
 
@@ -275,6 +284,13 @@ def break_one(rng, case):
                                         case.parts["simulation"][1])]
     part, key, values, expect = usable[int(rng.integers(len(usable)))]
     value = pick(rng, values)
+    lo, hi = case.box
+    if value in ("INSIDE", "ABOVE"):   # free vertices inside (fixed ones may lie anywhere): none fixed
+        case.parts["simulation"][1].pop("fixed", None)
+    if value == "INSIDE":   # a sphere at the body's centre, nearly as large as it
+        value = f"(SphereCollider(name='tool', radius={fmt(0.45 * np.linalg.norm(hi - lo))}, motion={fmt((lo + hi) / 2)}),)"
+    elif value == "ABOVE":   # a ground plane through the body's middle
+        value = fmt((lo[1] + hi[1]) / 2)
     if part == "material":
         kw = isotropic_kwargs(rng, 0.1)
         kw[key] = value
@@ -387,8 +403,9 @@ def verdict(case, outcome, path, out_dir):
     return f"the line does not say {missing}: {lines[0]}" if missing else None
 
 
-def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print):
-    """Run ``count`` cases; returns [(case, outcome, problem or None)]."""
+def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print, only=None):
+    """Run ``count`` cases; returns [(case, outcome, problem or None)]. only: the number of the
+    one case to run (the others are drawn, not run), whose folder is kept: a reproduction."""
     from sim.runner import CACHE_ENV
 
     rng = np.random.default_rng(seed)
@@ -401,6 +418,8 @@ def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print):
             case = random_case(rng, number, layouts)
             if rng.random() < INVALID_SHARE:
                 break_one(rng, case)
+            if only is not None and number != only:
+                continue
             folder = os.path.join(work, f"case{number}")
             path = write_case(case, folder)
             outcome = run_case(path, os.path.join(folder, "out"))
@@ -408,7 +427,9 @@ def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print):
             results.append((case, outcome, problem))
             log(f"{case.describe()}: exit {outcome.status} in {outcome.seconds:.1f} s" +
                 (f"\n  PROBLEM {problem}\n  scene kept in {folder}" if problem else ""))
-            if not problem:
+            if only is not None:
+                log(f"  scene {path}\n  stderr: {outcome.err.strip()[-3000:]}")
+            elif not problem:
                 shutil.rmtree(folder, ignore_errors=True)
     finally:
         if previous_cache is None:
@@ -437,8 +458,10 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=SEED)
     parser.add_argument("--layouts", choices=("all", "suite"), default="all",
                         help="all: every field layout (each compiles once); suite: the test suite's four")
+    parser.add_argument("--only", type=int, metavar="CASE", help="run only this case (of --count drawn) and keep it")
     args = parser.parse_args(argv)
-    results = run_fuzz(args.count, args.seed, ALL_LAYOUTS if args.layouts == "all" else SUITE_LAYOUTS)
+    layouts = ALL_LAYOUTS if args.layouts == "all" else SUITE_LAYOUTS
+    results = run_fuzz(max(args.count, (args.only or 0) + 1), args.seed, layouts, only=args.only)
     print(outcome_table(results))
     return 1 if any(problem for _, _, problem in results) else 0
 

@@ -118,6 +118,12 @@ CASES = {
     "collider_motion_not_finite_later": (dict(imports="from sim.scene import SphereCollider",
                                               extra="\n    colliders=(SphereCollider(name='tool', motion=lambda t: (0, 2 - 1e9 * t ** 0.5 * float('inf') if t > 0 else 2, 0)),),"),
                                          ["SphereCollider 'tool'.motion", "not finite"]),
+    # the bar spans 0..0.5 x 0..0.25 x 0..0.25: a sphere at its middle, a ground through it
+    "collider_starts_inside": (dict(imports="from sim.scene import SphereCollider",
+                                    extra="\n    colliders=(SphereCollider(name='tool', radius=0.1, motion=(0.25, 0.125, 0.125)),),"),
+                               ["SphereCollider 'tool'.motion", "at t = 0 s", "free vertices lie inside", "start it clear"]),
+    "ground_above_the_body": (dict(simulation="Simulation(frames=1, fixed=lambda X: X[:, 0] <= 1e-9, ground_height=0.2)"),
+                              ["Simulation.ground_height", "lie inside PlaneCollider 'ground'", "0.2 m deep"]),
     "collider_unknown_field": (dict(imports="from sim.scene import PlaneCollider",
                                     extra="\n    colliders=(PlaneCollider(name='floor', normals=(0, 1, 0)),),"),
                                ["PlaneCollider has no field 'normals'", "did you mean 'normal'?"]),

@@ -132,7 +132,7 @@ def random_simulation(rng):
                                 [lambda X: X[:, 0] < X[:, 0].min() - 1.0,   # selects nothing
                                  lambda X: np.ones(3, dtype=bool),          # wrong shape
                                  "x <= 0"]),
-        ground_height=lambda: maybe_bad(rng, lambda: pick(rng, [None, 0.0, -1.0]), [NAN, INF, "0"]),
+        ground_height=lambda: maybe_bad(rng, lambda: pick(rng, [None, -100.0]), [NAN, INF, "0"]),   # below any body drawn
         ground_friction=lambda: maybe_bad(rng, lambda: float(rng.uniform(0, 1.5)), [-0.1, INF, NAN]),
         initial_velocity=lambda: maybe_bad(rng, lambda: tuple(rng.normal(size=3)), [(NAN, 0, 0), (1, 2), 3.0]),
     )
