@@ -11,7 +11,7 @@ Each case asserts the outcome its input must have:
 Valid scenes draw materials over physical ranges (isotropic, orthotropic, rotated and random
 anisotropic C, two-material Regions, with and without viscosity), a bar, a five-tet block, a
 voxelized sphere or a tet mesh file read by meshio, positions and sizes, gravity, an initial
-velocity, damping, a held face, the ground, a sphere collider, levels, both element orders,
+velocity, damping, a held face, the ground, a sphere or box collider, levels, both element orders,
 both modes and the switching thresholds. The frame time is drawn, then capped so that a case
 takes at most about STEP_BUDGET steps.
 
@@ -20,7 +20,7 @@ the level count, the element order, the mode and the colliders fix (the constant
 padded to a power of two rows, sim.model.constants_capacity): every material, size, load and
 threshold of one layout reuses the compiled kernels from Taichi's offline cache. The suite
 (tests/test_fuzz.py) draws from SUITE_LAYOUTS only, so its sample compiles 4 layouts once;
-``make fuzz N=1000`` draws from all 72 and prints an outcome table.
+``make fuzz N=1000`` draws from all 96 and prints an outcome table.
 
     python tests/fuzz_runs.py --count 1000 [--seed 18] [--layouts suite]
     python tests/fuzz_runs.py --seed 18 --only 40     # reproduce case 40: its scene file is kept
@@ -54,7 +54,7 @@ INVALID_SHARE = 0.4
 EXIT_OK, EXIT_BAD_INPUT, EXIT_BLOW_UP = 0, 2, 3
 
 GEOMETRIES = ("bar", "block", "ball", "tetmesh")
-COLLIDERS = ("none", "ground", "ground+sphere")
+COLLIDERS = ("none", "ground", "ground+sphere", "ground+box")
 # (geometry, level count, element, mode, colliders)
 ALL_LAYOUTS = [layout for layout in itertools.product(GEOMETRIES, (1, 2), ("linear", "quadratic"),
                                                           ("adaptive", "uniform"), COLLIDERS)
@@ -218,6 +218,11 @@ def random_case(rng, number, layouts):
         centre = (hi[0] + radius + log_uniform(rng, 1e-3, 0.5) * edge, rng.uniform(lo[1], hi[1]), rng.uniform(lo[2], hi[2]))
         extra = (f"\n    colliders=(SphereCollider(name='tool', radius={fmt(radius)}, mu={fmt(rng.uniform(0, 1))}, "
                  f"motion={fmt(centre)}),),")
+    if colliders == "ground+box":   # a wall beside the body, clear of it
+        half = np.array([log_uniform(rng, 0.2, 2.0) * edge, (hi[1] - lo[1]), (hi[2] - lo[2])])
+        centre = (hi[0] + half[0] + log_uniform(rng, 1e-3, 0.5) * edge, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
+        extra = (f"\n    colliders=(BoxCollider(name='wall', half_size={fmt(half)}, mu={fmt(rng.uniform(0, 1))}, "
+                 f"motion={fmt(centre)}),),")
     levels = dict(count=fmt(count), element=repr(element), mode=repr(mode),
                   start_level=fmt(int(rng.integers(count))), linear_tol=fmt(rng.uniform(0.01, 0.3)),
                   coarsen_tol=fmt(rng.uniform(0.05, 1.0)), hysteresis=fmt(rng.uniform(0.2, 1.0)),
@@ -307,7 +312,8 @@ def break_one(rng, case):
 HEADER = """\
 import numpy as np
 from sim.materials import anisotropic, isotropic, orthotropic, rotated
-from sim.scene import Box, Levels, PlaneCollider, Regions, Scene, Simulation, Sphere, SphereCollider, TetMesh
+from sim.scene import (Box, BoxCollider, Levels, PlaneCollider, Regions, Scene, Simulation, Sphere, SphereCollider,
+                       TetMesh)
 """
 
 
