@@ -12,7 +12,7 @@ import taichi as ti
 
 from precompute import precompute_levels
 from sim.body import body_materials, build_tree, check_precision, group_sum
-from sim.colliders import GROUND_NAME, PointLoad, SurfacePressure, check_start_clear, held_components
+from sim.colliders import PointLoad, SurfacePressure, check_start_clear, held_components
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
 from sim.prescribed import prescribed_groups
@@ -99,9 +99,10 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     materials = body_materials(scene, tree)
     fixed = fixed_mask(scene, tree.vertex_rest)
     colliders = scene.all_colliders
-    check_start_clear(colliders, tree.vertex_rest[~fixed], [   # the ground's name is reserved (Scene checks it)
-        "Simulation.ground_height" if collider.name == GROUND_NAME else f"{type(collider).__name__} {collider.name!r}.motion"
-        for collider in colliders], float(np.ptp(tree.vertex_rest, axis=0).max()))
+    has_ground = scene.simulation.ground_height is not None   # then it is the first collider
+    check_start_clear(colliders, tree.vertex_rest[~fixed], [
+        "Simulation.ground_height" if has_ground and i == 0 else f"{type(collider).__name__} {collider.name!r}.motion"
+        for i, collider in enumerate(colliders)], float(np.ptp(tree.vertex_rest, axis=0).max()))
     if cache_dir == DEFAULT_CACHE:
         cache_dir = default_cache_dir()
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,
@@ -139,7 +140,7 @@ class Run:
         check_precision(tree, materials, pre.tet_C)   # before the step count: a body too small for f32 has a tiny dt too
         time_stepping = TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety)
         start_level = min(levels.start_level if levels.mode == "adaptive" else self.uniform_level, self.finest_allowed)
-        self.cost = run_cost(sim_options.frames * sim_options.frame_time, time_stepping.dt_for(start_level),
+        self.cost = run_cost(sim_options.frames, sim_options.frame_time, time_stepping.dt_for(start_level),
                              time_stepping.dt_for(self.finest_allowed), tree.level_tet_count[start_level],
                              tree.level_tet_count[self.finest_allowed], levels.element)
         if self.cost.steps_high > MAX_STEPS:
@@ -251,7 +252,7 @@ class Run:
 
     def _frame_stats(self, steps, seconds, refinements, coarsenings):
         stats = self.sim.stats()
-        return FrameStats(self.frame, self.time, steps, self.current_dt(), seconds / max(steps, 1),
+        return FrameStats(self.frame, self.time, steps, self.sim.last_dt, seconds / max(steps, 1),
                           refinements, coarsenings, stats["active_per_level"], stats["hanging"],
                           self.probe_displacements(), self.energy_and_momentum(), self.sim.contact.forces())
 

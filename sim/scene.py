@@ -166,8 +166,9 @@ class Simulation:
     """Time stepping, loads and boundary conditions.
 
     frames: frames to simulate (and render); frame_time: simulated seconds per frame;
-    dt: time step, s; None picks dt_safety x the stable limit of the finest active level
-        (re-chosen when the finest active level changes); a number pins it;
+    dt: the longest time step, s; None picks dt_safety x the stable limit of the finest active
+        level (re-chosen when the finest active level changes); a number fixes it. Each frame is
+        split into the fewest equal steps no longer than that (sim.timestep.equal_steps);
     dt_safety: fraction of the CFL limit used when dt is None;
     gravity: m/s^2; velocity_damping: mass-proportional damping, 1/s;
     fixed: ``fixed(rest positions (N, 3)) -> (N,) bool``, vertices held in place (None: free body);

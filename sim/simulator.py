@@ -170,7 +170,7 @@ class Simulator:
         Steps of the same dt from one call to the next are what keeps the energy bounded."""
         taken, refined, coarsened = 0, 0, 0
         limit, left = None, 0   # the dt limit the rest of the interval is split for, and its steps left
-        while self.time < end_time - 1e-12:
+        while end_time - self.time > 1e-12 * end_time:   # relative: frames of any length take steps
             switched = self._pass_if_due()
             refined += switched.refined
             coarsened += switched.coarsened
@@ -201,9 +201,9 @@ class Simulator:
         return self.switch_interval - self.step_count % self.switch_interval
 
     def advance(self, dt, count=1):
-        """``count`` steps of symplectic Euler of the active set with one dt (s), no switching
-        pass: one serial launch for all of them on the CPU when the active set is small,
-        else one parallel launch a step (advance_parallel)."""
+        """``count`` steps of symplectic Euler with one dt (s), no switching pass: one serial launch
+        for all on the CPU when the active set is small, else one launch a step (advance_parallel)."""
+        self.last_dt = dt   # what a frame's stats report
         if self.contact.moving or self.prescribed.count:   # the paths, PATH_CAPACITY steps a launch
             done = 0
             while done < count:
@@ -344,6 +344,7 @@ class Simulator:
         self.time = 0.0
         self.step_count = 0
         self.switch_seconds = 0.0
+        self.last_dt = self.time_stepping.dt_for(level)
 
     def set_active(self, active):
         """Activate an arbitrary cut of the tree, (T,) bool (tests and tools)."""

@@ -97,11 +97,13 @@ def _duration(seconds):
     return f"{seconds / 60:.3g} min" if seconds < 7200 else f"{seconds / 3600:.3g} h"
 
 
-def run_cost(simulated, dt_low_level, dt_high_level, elements_low, elements_high, element):
-    """RunCost of ``simulated`` seconds at dt_low_level s with elements_low active elements (the
-    coarse bound) and at dt_high_level with elements_high (the fine bound)."""
+def run_cost(frames, frame_time, dt_low_level, dt_high_level, elements_low, elements_high, element):
+    """RunCost of ``frames`` frames of ``frame_time`` s at dt_low_level s with elements_low active
+    elements (the coarse bound) and at dt_high_level with elements_high (the fine bound). Each
+    frame takes equal_steps' whole number of steps, at least one."""
     per_element = ELEMENT_STEP_S[element]
-    steps_low, steps_high = (int(np.ceil(simulated / dt)) for dt in (dt_low_level, dt_high_level))
+    simulated = frames * frame_time
+    steps_low, steps_high = (frames * equal_steps(frame_time, dt)[0] for dt in (dt_low_level, dt_high_level))
     return RunCost(simulated, steps_low, steps_high, steps_low * (STEP_OVERHEAD_S + per_element * elements_low),
                    steps_high * (STEP_OVERHEAD_S + per_element * elements_high))
 

@@ -28,7 +28,9 @@ threshold of one layout reuses the compiled kernels from Taichi's offline cache.
 import argparse
 import collections
 import contextlib
+import csv
 import dataclasses
+import faulthandler
 import io
 import itertools
 import os
@@ -121,7 +123,8 @@ def random_material(rng, h):
             except ValueError:
                 continue
         rho = log_uniform(rng, 100.0, 1e4)
-        damping = log_uniform(rng, 1e-7, 1e-5) if rng.random() < 0.5 else 0.0
+        c = np.sqrt(np.linalg.eigvalsh(orthotropic_stiffness(*E, *nus, *G)).max() / rho)
+        damping = log_uniform(rng, 1e-4, 0.3) * h / c if rng.random() < 0.5 else 0.0   # s: a viscous dt limit near the elastic
         source = f"orthotropic(*{fmt(E)}, *{fmt(nus)}, *{fmt(G)}, density={fmt(rho)}, damping_time={fmt(damping)})"
         if rng.random() < 0.5:
             axis, angle = fmt(rng.normal(size=3)), fmt(rng.uniform(-180, 180))
@@ -292,8 +295,8 @@ def break_one(rng, case):
     lo, hi = case.box
     if value in ("INSIDE", "ABOVE"):   # free vertices inside (fixed ones may lie anywhere): none fixed
         case.parts["simulation"][1].pop("fixed", None)
-    if value == "INSIDE":   # a sphere at the body's centre, nearly as large as it
-        value = f"(SphereCollider(name='tool', radius={fmt(0.45 * np.linalg.norm(hi - lo))}, motion={fmt((lo + hi) / 2)}),)"
+    if value == "INSIDE":   # a sphere at the body's centre that holds all of it
+        value = f"(SphereCollider(name='tool', radius={fmt(0.6 * np.linalg.norm(hi - lo))}, motion={fmt((lo + hi) / 2)}),)"
     elif value == "ABOVE":   # a ground plane through the body's middle
         value = fmt((lo[1] + hi[1]) / 2)
     if part == "material":
@@ -351,6 +354,9 @@ class Outcome:
 
 
 def run_case(path, out_dir, seconds=CASE_SECONDS):
+    """main.main on the scene file, headless with the null renderer: its Outcome. A case past
+    ``seconds`` is a hang. The alarm acts between Python bytecodes; a hang inside one kernel
+    launch or compile ends the process a minute later with every thread's traceback."""
     import main
 
     def alarm(signum, frame):
@@ -359,6 +365,7 @@ def run_case(path, out_dir, seconds=CASE_SECONDS):
     err = io.StringIO()
     previous = signal.signal(signal.SIGALRM, alarm)
     signal.alarm(int(seconds))
+    faulthandler.dump_traceback_later(seconds + 60, exit=True)
     start = time.perf_counter()
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -369,7 +376,10 @@ def run_case(path, out_dir, seconds=CASE_SECONDS):
         status, err = "traceback", io.StringIO(err.getvalue() + traceback.format_exc())
     finally:
         signal.alarm(0)
+        faulthandler.cancel_dump_traceback_later()
         signal.signal(signal.SIGALRM, previous)
+    if status == 130:   # main took a Ctrl+C: it was meant for the fuzzer
+        raise KeyboardInterrupt
     return Outcome(status, err.getvalue(), time.perf_counter() - start)
 
 
@@ -393,10 +403,17 @@ def verdict(case, outcome, path, out_dir):
         if outcome.status == EXIT_OK:
             from sim.output import STATS_FILE
 
-            with open(os.path.join(out_dir, STATS_FILE)) as f:
-                rows = f.read().strip().splitlines()
+            try:
+                with open(os.path.join(out_dir, STATS_FILE)) as f:
+                    rows = list(csv.DictReader(f))
+            except OSError as error:
+                return f"exit 0 without a stats.csv: {error}"
             frames = int(case.parts["simulation"][1]["frames"])
-            return None if len(rows) == frames + 1 else f"stats.csv has {len(rows) - 1} rows for {frames} frames"
+            end = frames * float(case.parts["simulation"][1]["frame_time"])
+            if len(rows) != frames or int(rows[-1]["frame"]) != frames:
+                return f"stats.csv has {len(rows)} rows for {frames} frames"
+            # the last frame ends on its time (stats.csv prints 6 decimals)
+            return None if abs(float(rows[-1]["time"]) - end) <= 1e-6 else f"the run ended at t = {rows[-1]['time']} s, not {end:.6f} s"
         if outcome.status == EXIT_BLOW_UP:
             one = len(lines) == 1 and lines[0].startswith(f"error: {path}: ")
             return None if one else f"exit 3 without a one-line diagnosis: {outcome.err[-1000:]}"
@@ -442,6 +459,8 @@ def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print, only=None):
             os.environ.pop(CACHE_ENV, None)
         else:
             os.environ[CACHE_ENV] = previous_cache
+        if only is None and not any(problem for _, _, problem in results):
+            shutil.rmtree(work, ignore_errors=True)
     return results
 
 

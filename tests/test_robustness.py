@@ -522,7 +522,7 @@ def shadow_energy(run, energy):
     dof = snap.vertex_used & ~snap.vertex_hanging
     force = run.sim.constrained_forces()
     work = float(np.sum(snap.v[dof].astype(np.float64) * force[dof]))
-    return energy["kinetic"] + energy["elastic"] + 0.5 * run.current_dt() * work
+    return energy["kinetic"] + energy["elastic"] + 0.5 * run.sim.last_dt * work   # the dt of the steps taken
 
 
 UNDAMPED_BAND = 2e-3    # |E(t) - E(0)| / E(0) of the shadow energy at every frame end, both sides

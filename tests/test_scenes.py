@@ -107,7 +107,7 @@ def simulate(path):
     frames = []
     start = time.perf_counter()
     for _ in range(scene.simulation.frames):
-        dt = run.current_dt()  # the frame's steps are this long or shorter (the last one of a frame)
+        dt = run.current_dt()  # the frame's steps are no longer (equal steps, sim.timestep.equal_steps)
         stats = run.advance_frame()
         frames.append(snapshot(run, max(dt, stats.dt)))
     return Trajectory(name, scene, run, rest, frames, setup, time.perf_counter() - start)
