@@ -322,11 +322,15 @@ class Run:
                 problem = f"{100 * inverted:.0f}% of the active tets stayed inverted for {INVERTED_FRAMES} frames"
         if problem:
             level = self.finest_active
+            limit = self.level_dt_limit[level]
+            # linear elements' limit is a CFL estimate, h / c, which a step near it can exceed
+            kind = "a bound for quadratic elements" if self.tree.quadratic else "an estimate (h / c) for linear elements"
+            cause = (f"dt within 20 % of the stable limit, {kind}" if stats.dt > 0.8 * limit
+                     else "dt over the stable limit or an unbounded load")
             raise BlowUp(
                 f"frame {stats.frame} (t = {stats.time:.4g} s): {problem} (finest active level {level}, "
-                f"dt {stats.dt:.3g} s, stable limit {self.level_dt_limit[level]:.3g} s); likely cause: dt over the "
-                f"stable limit or an unbounded load; lower Simulation.dt or dt_safety, soften the load, "
-                f"or add viscosity")
+                f"dt {stats.dt:.3g} s, stable limit {limit:.3g} s); likely cause: {cause}; lower Simulation.dt or "
+                f"dt_safety (default 0.4), soften the load, or add viscosity")
 
     def deformation_speed(self, v=None):
         """Largest speed of an active tet's node relative to the mean velocity of its nodes, m/s."""

@@ -344,7 +344,7 @@ class Simulator:
         self.time = 0.0
         self.step_count = 0
         self.switch_seconds = 0.0
-        self.last_dt = self.time_stepping.dt_for(level)
+        self.last_dt = 0.0   # no step yet
 
     def set_active(self, active):
         """Activate an arbitrary cut of the tree, (T,) bool (tests and tools)."""
