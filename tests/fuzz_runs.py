@@ -365,7 +365,7 @@ def run_case(path, out_dir, seconds=CASE_SECONDS):
     err = io.StringIO()
     previous = signal.signal(signal.SIGALRM, alarm)
     signal.alarm(int(seconds))
-    faulthandler.dump_traceback_later(seconds + 60, exit=True)
+    faulthandler.dump_traceback_later(seconds + 60, exit=True, file=sys.__stderr__)   # pytest captures sys.stderr
     start = time.perf_counter()
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
