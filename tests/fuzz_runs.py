@@ -364,10 +364,10 @@ def run_case(path, out_dir, seconds=CASE_SECONDS):
 
     err = io.StringIO()
     previous = signal.signal(signal.SIGALRM, alarm)
-    signal.alarm(int(seconds))
-    faulthandler.dump_traceback_later(seconds + 60, exit=True, file=sys.__stderr__)   # pytest captures sys.stderr
     start = time.perf_counter()
-    try:
+    try:   # both timers are set inside, so that the finally always clears them
+        signal.alarm(int(seconds))
+        faulthandler.dump_traceback_later(seconds + 60, exit=True, file=sys.__stderr__)   # pytest captures sys.stderr
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             status = main.main([path, "--headless", "--renderer", "null", "--no-video", "--out", out_dir])
     except CaseTimeout:
