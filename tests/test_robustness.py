@@ -44,8 +44,18 @@ SCENE = Scene(
 WRAPPER = r'''
 """main.main with test hooks, chosen by environment variables (tests/test_robustness.py)."""
 import os
+import signal
 import sys
 import time
+
+# Ctrl+C as in a shell, whatever the test process passed on: a child inherits an ignored or
+# blocked SIGINT, and after the full suite the SIGINT tests' children ignored it (they passed
+# alone and in every subset tried); the line on stderr says when that happened.
+inherited = signal.getsignal(signal.SIGINT), signal.pthread_sigmask(signal.SIG_BLOCK, [])
+if inherited[0] is not signal.default_int_handler or signal.SIGINT in inherited[1]:
+    print(f"ROBUST: SIGINT was inherited as {inherited[0]}, blocked: {signal.SIGINT in inherited[1]}", file=sys.stderr)
+signal.signal(signal.SIGINT, signal.default_int_handler)
+signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
 
 sys.path.insert(0, sys.argv[1])
 import numpy as np  # noqa: E402
