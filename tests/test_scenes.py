@@ -299,18 +299,15 @@ def check_indentation(t):
     assert depth > 0.005, f"the sphere is only {depth:.4f} m in by frame {len(t.frames)}"
     pressed = probe_y(t, "under_tool")[-1]
     assert -depth - 1e-6 <= pressed < -0.2 * depth, f"the top under the sphere moved {pressed:.4f} m, the sphere is {depth:.4f} m in"
-    inside = tool.radius - np.linalg.norm(last.x[last.dof] - centre, axis=1).min()
+    inside = tool.depth(last.x[last.dof], last.time).max()
     assert inside <= 1e-6, f"a node {inside:.2e} m inside the sphere"
 
 
 def check_ball_against_wall(t):
     """The ball flies at the wall, stops short of it (no node ever inside) and comes back."""
     wall = t.scene.colliders[0]
-    low = np.subtract(wall.position(0.0), wall.half_size)
-    high = np.add(wall.position(0.0), wall.half_size)
     for k, frame in enumerate(t.frames, start=1):
-        p = frame.x[frame.dof]
-        depth = np.minimum(p - low, high - p).min(axis=1)   # > 0: inside the box by that much
+        depth = wall.depth(frame.x[frame.dof], frame.time)   # > 0: inside the box by that much
         assert depth.max() <= 1e-6, f"frame {k}: a node {depth.max():.2e} m inside the wall"
     x = np.array([t.com(frame)[0] for frame in t.frames])
     turn = int(np.argmax(x))
