@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 
-.PHONY: demo test fuzz bench bench-adaptive info clean
+.PHONY: demo test fuzz bench bench-paper info clean
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,11 +26,13 @@ N ?= 200
 fuzz: $(STAMP)
 	$(PY) tests/fuzz_runs.py --count $(N)
 
+# cost at equal accuracy against converged references, both orders, adaptive and uniform (bench/results.md)
 bench: $(STAMP)
 	$(PY) bench/run.py
 
-bench-adaptive: $(STAMP)
-	$(PY) bench/adaptive.py
+# the first round: the paper's method (linear elements) against uniform, stepped in lockstep (bench/paper.md)
+bench-paper: $(STAMP)
+	$(PY) bench/paper.py
 
 info: $(STAMP)
 	$(PY) main.py scenes/cantilever.py --info

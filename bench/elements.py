@@ -19,7 +19,6 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,7 +29,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 if HERE not in sys.path:
     sys.path.insert(0, HERE)
 from cases import DENSITY, GRAVITY, ROOT, SETTINGS, base_scene, variant  # noqa: E402  (puts ROOT on sys.path)
-import run as bench  # noqa: E402  (bench/run.py: make_run, machine_info, quartiles, to_jsonable, log)
+import common as bench  # noqa: E402  (bench/common.py: make_run, machine_info, quartiles, to_jsonable, log)
 from sim.backend import init_taichi  # noqa: E402
 
 ORDERS = ("linear", "quadratic")
@@ -191,11 +190,7 @@ def equal_accuracy(static, cost, reference, beyond=3):
 
 # ---------------------------------------------------------------- report
 def git_commit():
-    """HEAD and the files changed against it (this benchmark's own files aside)."""
-    git = lambda *a: subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout  # noqa: E731
-    changed = [line[3:] for line in git("status", "--porcelain").splitlines()
-               if not line[3:].startswith("bench/elements.")]
-    return dict(commit=git("rev-parse", "HEAD").strip(), changed_files=changed)
+    return bench.git_commit(own_files=("bench/elements.",))
 
 
 def fmt_point(p):

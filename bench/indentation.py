@@ -35,7 +35,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 if HERE not in sys.path:
     sys.path.insert(0, HERE)
 from cases import ROOT, SCENES_DIR  # noqa: E402  (puts ROOT on sys.path)
-import run as bench  # noqa: E402  (bench/run.py: make_run, machine_info, to_jsonable, log)
+import common as bench  # noqa: E402  (bench/common.py: make_run, machine_info, to_jsonable, log)
 from sim.backend import init_taichi  # noqa: E402
 
 INDENTATION = os.path.join(SCENES_DIR, "indentation.py")

@@ -1,22 +1,36 @@
-"""Benchmark of the adaptive FEM cantilever against the uniform (conventional) method (DESIGN.md 8, issue 8).
+"""The benchmark (`make bench`; DESIGN.md 8, issue 16): what each tip accuracy costs, adaptive
+against uniform runs of both element orders, every tip measured against a converged reference.
 
-    python bench/run.py             full run (about 10-15 min on 2 idle CPU cores), writes bench/results.*
-    python bench/run.py --quick     small sizes, few steps (about 2 min), writes to a temporary folder
-    python bench/run.py --arch cuda the same on a GPU (falls back to the CPU with a note)
-    python bench/run.py --sections static,scale   only some sections (results.json holds only those)
+    python bench/run.py           full run (about 15 min on 2 idle cores), writes bench/results.{json,md,png}
+    python bench/run.py --quick   tiny sizes and windows (tests/test_bench.py checks its JSON), to a temporary folder
+    python bench/run.py --report  tables and plot again from bench/results.json
+    python bench/run.py --out DIR write the outputs there
 
-Everything that is compared is measured in this one process on this one machine, and
-adaptive vs uniform runs of one setting are stepped in lockstep (one frame each, in a
-rotating order), so that load from other processes hits both alike; ratios are quoted.
-Outputs: results.json (all numbers), results.md (tables), tradeoff.png, active_levels.png,
-tip.png, scale.png.
+Settings (issue 16): "small", the stiff cantilever (E = 2e7 Pa, root strain 0.6 %) with the
+scene's 2 cubes across the height at level 0; "small_coarse_base", the same beam with one cube
+across, where uniform quadratic level 0 is too coarse and adaptivity has to work; "large", the
+soft beam (E = 5e5 Pa, root strain 24 %) on the scene's mesh.
+
+Every run starts at rest, is damped near critically for the first bending mode (velocity
+damping 2 omega_1, beam theory) and settles under gravity over two bending periods. Its tip:
+the tip probe's mean vertical displacement over the last fifth of the window. References:
+- small settings: the converged static tip, Richardson over uniform quadratic static solutions
+  (tests/fem_reference.py, scikit-fem) at the observed rate, with the spread of the pairwise
+  extrapolations at rate 2 (the clamped edges cap the rate near 2);
+- large (where the linear static answer does not hold): Richardson over its own settled
+  uniform quadratic runs, levels 0-2.
+The first bending frequency is fitted to undamped tip oscillations of the uniform quadratic
+runs and compared with the converged modal value (scikit-fem's generalized eigenproblem).
+
+Cost: wall time per simulated second over the window, switching passes included, reading the
+samples not. Runs go one after another in this one process, each in a fresh Taichi runtime
+(bench/common.py fresh_taichi: its kernels then load from the offline cache instead of
+compiling again), so that every figure of a table comes from the same machine and minute.
 """
 import argparse
-import datetime
+import dataclasses
 import json
-import math
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -26,609 +40,627 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 if HERE not in sys.path:
     sys.path.insert(0, HERE)
-import cases  # noqa: E402  (puts the repository root on sys.path)
-from cases import ROOT, SCENES_DIR, SETTINGS, base_scene, beam_theory, finest_tets, variant  # noqa: E402
-from sim.backend import init_taichi  # noqa: E402
+from cases import SCENES_DIR, SETTINGS, base_scene, beam_theory, variant  # noqa: E402  (puts ROOT on sys.path)
+import common  # noqa: E402
+import elements  # noqa: E402  (static_tips, richardson)
 
-SECTIONS = ("static", "dynamics", "overhead", "scale", "precompute")
-T0 = time.perf_counter()
-
-
-def log(*parts):
-    print(f"[{time.perf_counter() - T0:7.1f} s]", *parts, file=sys.stderr, flush=True)
-
-
-def quiet(*_):
-    pass
-
-
-# ---------------------------------------------------------------- Taichi
-def sync():
-    import taichi as ti
-    ti.sync()
-
-
-def make_run(scene):
-    """A Run, compiled and reset: a few warm-up steps (and the switching kernels) are run
-    and thrown away so that no timed frame includes JIT compilation."""
-    from sim.runner import Run
-    run = Run(scene, SCENES_DIR, log=quiet)
-    for _ in range(2 * scene.levels.switch_interval):
-        run.step(run.current_dt())
-    if run.adaptive:  # compile the switch kernels even when no switch happened yet,
-        run.sim.switcher.compile(run.sim.switching)
-        run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
-        run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
-    run.sim.stats()
-    run.probe_displacements()
-    run.reset()   # clears the warm-up's strains too, so the first switch pass sees none
-    sync()
-    return run
+# setting -> (material setting of bench/cases.py, level-0 cubes along x, y, z of the same beam)
+SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
+                  "large": ("large", (8, 2, 2))}
+TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
+FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
+FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
+            settings=("small_coarse_base", "small", "large"),
+            recovery_tols=(0.2, 0.1, 0.05), max_levels=(1, 2),
+            # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
+            # mesh has 140k nodes: minutes in the sparse solver)
+            static_levels=dict(small_coarse_base=4, small=3),
+            # a uniform linear level too costly to run whole: a short window is timed and scaled
+            scaled_linear=dict(small=3), scaled_steps=300,
+            frequency=dict(setting="small", levels=(0, 1, 2), periods=3.0, modal_levels=(0, 1, 2)),
+            overhead_blocks=9, overhead_steps=2000,
+            real_time_frames=30, real_time_wall_s=6.0, real_time_scenes="all",
+            worst_case=dict(setting="large", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0, periods=1.0))
+QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10,
+             settings=("small_coarse_base",), recovery_tols=(0.1,), max_levels=(1,),
+             static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
+             frequency=dict(setting="small_coarse_base", levels=(0,), periods=1.0, modal_levels=(0, 1)),
+             overhead_blocks=2, overhead_steps=100,
+             real_time_frames=2, real_time_wall_s=5.0, real_time_scenes=("cantilever.py",),
+             worst_case=dict(setting="small_coarse_base", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0,
+                             periods=0.1))
+log = common.log
 
 
-def quartiles(values):
-    a = np.asarray(values, dtype=float)
-    if a.size == 0:
-        return dict(median=float("nan"), q1=float("nan"), q3=float("nan"))
-    q1, med, q3 = np.percentile(a, [25, 50, 75])
-    return dict(median=float(med), q1=float(q1), q3=float(q3))
+def scene_for(setting, order, mode, count, level=None, recovery_tol="keep", max_level=None, damped=True, **levels):
+    """The bench cantilever of ``setting`` with the given element order and level options
+    (velocity damping 2 omega_1 unless ``damped`` is False); also returns the beam theory."""
+    material, cells = SETTINGS_BENCH[setting]
+    theory = beam_theory(base_scene(), SETTINGS[material]["E"])
+    scene = variant(base_scene(), E=SETTINGS[material]["E"], count=count, mode=mode, uniform_level=level,
+                    recovery_tol=recovery_tol, damping=2.0 * theory["omega1"] if damped else 0.0)
+    options = dataclasses.replace(scene.levels, element=order, max_level=max_level, **levels)
+    geometry = dataclasses.replace(scene.geometry, cells=cells)   # the same beam, other cubes
+    return dataclasses.replace(scene, levels=options, geometry=geometry), theory
 
 
-# ---------------------------------------------------------------- lockstep trajectories
-def lockstep(runs, frames, label):
-    """Advance every run one frame at a time, in a rotating order, for ``frames`` frames.
-    Returns {name: record}; a run that blows up is dropped and marked."""
-    from sim.runner import BlowUp
-    names = list(runs)
-    rec = {n: dict(t=[0.0], tip=[[0.0, 0.0, 0.0]], steps=[], dt=[], step_s=[], active=[],
-                   refinements=[], coarsenings=[], hanging=[], rebuilds=[], failed=None) for n in names}
-    for n in names:
-        rec[n]["active"].append(runs[n].sim.stats()["active_per_level"])
-    alive = list(names)
-    started = time.perf_counter()
-    for f in range(frames):
-        k = f % len(alive) if alive else 0
-        for n in alive[k:] + alive[:k]:
-            run = runs[n]
-            before = run.sim.rebuild_count
-            stats = run.advance_frame()
-            r = rec[n]
-            r["rebuilds"].append(run.sim.rebuild_count - before)
-            r["t"].append(stats.time)
-            r["tip"].append([float(v) for v in stats.probes["tip"]])
-            r["steps"].append(stats.steps)
-            r["dt"].append(stats.dt)
-            r["step_s"].append(stats.step_seconds)
-            r["active"].append(list(stats.active_per_level))
-            r["refinements"].append(stats.refinements)
-            r["coarsenings"].append(stats.coarsenings)
-            r["hanging"].append(stats.hanging)
-            if f % 10 == 9 or f == frames - 1 or not np.all(np.isfinite(stats.probes["tip"])):
-                try:
-                    run.check_health(stats)
-                except BlowUp as error:
-                    r["failed"] = str(error)
-                    log(f"  {label} {n}: BLOW-UP {error}")
-        alive = [n for n in alive if rec[n]["failed"] is None]
-        if f % max(1, frames // 4) == max(1, frames // 4) - 1:
-            log(f"  {label}: frame {f + 1}/{frames} ({time.perf_counter() - started:.0f} s)")
-    return rec
+def family(name):
+    return "adaptive" if name.startswith("adaptive") else " ".join(name.split()[:2])
 
 
-def tip_error(rec, ref, until=None):
-    """max |y - y_ref| / max |y_ref| over the frames up to ``until`` (s; None: all)."""
-    n = min(len(rec["tip"]), len(ref["tip"]))
-    t = np.asarray(ref["t"])[:n]
-    keep = t <= until + 1e-9 if until is not None else np.ones(n, dtype=bool)
-    y, y_ref = np.asarray(rec["tip"])[:n, 1][keep], np.asarray(ref["tip"])[:n, 1][keep]
-    return float(np.max(np.abs(y - y_ref)) / max(np.max(np.abs(y_ref)), 1e-300))
-
-
-def summarize(rec, ref, common_s=None):
-    """Per-step and per-simulated-second cost and the tip error of one run against ``ref``."""
-    steps = np.asarray(rec["steps"], dtype=float)
-    step_s = np.asarray(rec["step_s"], dtype=float)
-    wall = float(np.sum(steps * step_s))
-    sim_time = float(rec["t"][-1])
-    out = dict(step=quartiles(step_s), steps=int(steps.sum()), wall_s=wall, sim_time_s=sim_time,
-               wall_per_sim_s=wall / sim_time if sim_time > 0 else float("nan"),
-               dt_median=float(np.median(rec["dt"])) if rec["dt"] else float("nan"),
-               mean_active=float(np.mean([sum(a) for a in rec["active"][1:]])) if rec["active"][1:] else 0.0,
-               final_active_per_level=rec["active"][-1], refinements=int(np.sum(rec["refinements"])),
-               coarsenings=int(np.sum(rec["coarsenings"])), max_hanging=int(max(rec["hanging"] or [0])),
-               failed=rec["failed"])
-    if rec["rebuilds"]:
-        out["rebuilds"] = int(np.sum(rec["rebuilds"]))
-        out["rebuilds_per_100_steps"] = 100.0 * out["rebuilds"] / max(out["steps"], 1)
-    if ref is not None and rec["failed"] is None and ref["failed"] is None:
-        out["tip_error"] = tip_error(rec, ref)
-        if common_s is not None:
-            out["tip_error_common"] = tip_error(rec, ref, common_s)
-        peak, peak_ref = np.max(np.abs(np.asarray(rec["tip"])[:, 1])), np.max(np.abs(np.asarray(ref["tip"])[:, 1]))
-        out["peak_error"] = float(abs(peak - peak_ref) / max(peak_ref, 1e-300))
-        ref_steps = np.asarray(ref["step_s"], dtype=float)
-        m = min(len(step_s), len(ref_steps))
-        paired = ref_steps[:m] / step_s[:m]        # frame i of both ran back to back
-        out["speedup_step"] = float(np.median(ref_steps) / np.median(step_s))
-        out["speedup_step_paired"] = quartiles(paired)
-        ref_wall = float(np.sum(np.asarray(ref["steps"], dtype=float) * ref_steps))
-        out["speedup_sim_s"] = ref_wall / wall if wall > 0 else float("nan")
-    return out
-
-
-def window(cfg, setting, big, theory):
-    """Simulated seconds of a dynamic run."""
-    periods = (cfg["big_periods"] if big else cfg["base_periods"])[setting]
-    return periods * theory["period1"] if periods else (cfg["big_seconds"] if big else cfg["base_seconds"])[setting]
-
-
-def dynamics_group(cfg, count, setting, big):
-    """Uniform levels and adaptive variants of one setting, stepped in lockstep."""
-    scene = base_scene()
-    E = SETTINGS[setting]["E"]
-    theory = beam_theory(scene, E)
-    sim_time = window(cfg, setting, big, theory)
-    common_s = min(window(cfg, setting, b, theory) for b in (False, True)
-                   if not b or setting in cfg["big_settings"])
-    frames = cfg["big_frames"] if big else cfg["frames"]
-    frame_time = sim_time / frames
-    finest = count - 1
-    common = dict(E=E, count=count, frame_time=frame_time)
-    specs = {f"uniform L{finest}": dict(kind="uniform", level=finest,
-                                        scene=variant(scene, mode="uniform", uniform_level=finest, **common))}
-    for level in range(finest - 1, -1, -1):
-        specs[f"uniform L{level}"] = dict(kind="uniform", level=level,
-                                          scene=variant(scene, mode="uniform", uniform_level=level, **common))
-    linear_tols = [scene.levels.linear_tol] if big else cfg["sweep_linear_tol"]
-    for lt in linear_tols:
-        specs[f"paper lt={lt:g}"] = dict(kind="paper", linear_tol=lt, recovery_tol=None, scene=variant(
-            scene, mode="adaptive", recovery_tol=None, linear_tol=lt, **common))
-    for rt in (cfg["big_recovery_tol"] if big else cfg["sweep_recovery_tol"]):
-        specs[f"recovery rt={rt:g}"] = dict(kind="recovery", linear_tol=scene.levels.linear_tol, recovery_tol=rt,
-                                            scene=variant(scene, mode="adaptive", recovery_tol=rt, **common))
-    label = f"{count}-level {setting}"
-    log(f"{label}: {len(specs)} runs, {sim_time:.3f} s simulated in {frames} frames "
-        f"(first bending period {theory['period1']:.3f} s)")
-    runs = {}
-    for name, spec in specs.items():
-        runs[name] = make_run(spec["scene"])
-    log(f"  {label}: runs built and warmed up")
-    rec = lockstep(runs, frames, label)
-    ref_name = f"uniform L{finest}"
-    results = {}
-    for name, spec in specs.items():
-        meta = {k: v for k, v in spec.items() if k != "scene"}
-        s = summarize(rec[name], rec[ref_name], common_s)
-        s["level_dt_limit"] = [float(v) for v in runs[name].level_dt_limit]
-        results[name] = dict(meta, **s)
-    # cost at equal accuracy: the coarsest uniform level whose tip error is no larger
-    for name, r in results.items():
-        if r["kind"] == "uniform" or "tip_error" not in r:
-            continue
-        match = None
-        for level in range(0, finest + 1):
-            u = results[f"uniform L{level}"]
-            if u.get("tip_error", float("inf")) <= r["tip_error"] + 1e-12:
-                match = level
-                break
-        u = results[f"uniform L{match}"]
-        r["equal_accuracy"] = dict(uniform_level=match, uniform_tip_error=u.get("tip_error"),
-                                   speedup_step=u["step"]["median"] / r["step"]["median"],
-                                   speedup_sim_s=u["wall_per_sim_s"] / r["wall_per_sim_s"])
-    series = {name: dict(t=rec[name]["t"], tip_y=[p[1] for p in rec[name]["tip"]], active=rec[name]["active"],
-                         step_s=rec[name]["step_s"]) for name in specs}
-    del runs
-    return dict(setting=setting, count=count, E=E, finest_tets=int(results[ref_name]["final_active_per_level"][finest]),
-                sim_time_s=sim_time, common_window_s=common_s, frames=frames, frame_time_s=frame_time,
-                theory=theory, reference=ref_name,
-                runs=results, series=series)
-
-
-# ---------------------------------------------------------------- static deflection
-def static_deflection(cfg):
-    """Settle each uniform level of the stiff beam with critical damping of mode 1 and compare
-    the tip deflection with beam theory. Level l starts from level l-1's settled shape."""
-    scene = base_scene()
-    E = SETTINGS["small"]["E"]
-    theory = beam_theory(scene, E)
-    omega = theory["omega1"]
-    damping = 2.0 * omega
-    count = cfg["static_levels"]
-    frame_time = 0.25 / omega
-    window = max(1, int(round(1.0 / (omega * frame_time))))   # frames per 1/omega
-    rows = []
-    previous_x = None
-    for level in range(count):
-        sc = variant(scene, E=E, count=count, mode="uniform", uniform_level=level, frame_time=frame_time,
-                     damping=damping)
-        run = make_run(sc)
-        if previous_x is not None:   # warm start: the coarser level's shape, interpolated
-            run.set_positions(run.tree.fill_edge_midpoints(previous_x))
-        history = [run.probe_displacements()["tip"][1]]
-        started = time.perf_counter()
-        steps = 0
-        converged = False
-        while run.time < cfg["static_settle"] / omega:
-            stats = run.advance_frame()
-            steps += stats.steps
-            history.append(float(stats.probes["tip"][1]))
-            if len(history) > 2 * window + 1:
-                y = history[-1]
-                d1 = abs(history[-1] - history[-1 - window])
-                d2 = abs(history[-1 - window] - history[-1 - 2 * window])
-                if max(d1, d2) < cfg["static_tol"] * abs(y):
-                    converged = True
-                    break
-        run.check_health(stats)
-        delta = -history[-1]
-        previous_x = run.sim.state.x.to_numpy().astype(np.float64)
-        rows.append(dict(level=level, tets=int(run.tree.level_tet_count[level]),
-                         cubes_across_height=int(scene.geometry.cells[1] * 2 ** level),
-                         tip_deflection_m=delta, ratio_euler_bernoulli=delta / theory["euler_bernoulli"],
-                         ratio_timoshenko=delta / theory["timoshenko"], settled_time_s=run.time,
-                         settled_in_omega1=run.time * omega, steps=steps, converged=converged,
-                         last_window_change=abs(history[-1] - history[-1 - window]) / abs(history[-1]),
-                         wall_s=time.perf_counter() - started))
-        log(f"static L{level}: tip {delta * 1e3:.3f} mm = {delta / theory['euler_bernoulli']:.3f} x EB "
-            f"({run.time * omega:.1f}/omega1, {steps} steps, converged={converged})")
-        del run
-    return dict(E=E, damping_per_s=damping, theory=theory, tol=cfg["static_tol"], levels=rows,
-                note="Simulation.velocity_damping = 2 omega_1 (critical for mode 1); level l starts from level l-1's "
-                     "settled shape; settled when the tip moved less than tol x |tip| over two windows of 1/omega_1")
-
-
-# ---------------------------------------------------------------- block timing
-def time_blocks(runs, total_steps, block, dt):
-    """Per-step wall time of run.step(dt) in blocks of ``block`` steps, runs interleaved by block."""
-    names = list(runs)
-    per = {n: [] for n in names}
-    blocks = max(1, total_steps // block)
-    for b in range(blocks):
-        k = b % len(names)
-        for n in names[k:] + names[:k]:
-            run = runs[n]
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(block):
-                run.step(dt[n])
-            sync()
-            per[n].append((time.perf_counter() - t0) / block)
-    return per
-
-
-def time_call(fn, repeat):
-    sync()
-    t0 = time.perf_counter()
-    for _ in range(repeat):
-        fn()
-    sync()
-    return (time.perf_counter() - t0) / repeat
-
-
-def kernel_breakdown(run, repeat):
-    """Median wall time of one synchronised call of each kernel of a step (and, adaptive, of a
-    switching pass, its parts and a rebuild); the calls are interleaved, ``repeat`` rounds."""
-    sim = run.sim
-    dt = run.current_dt()
-    switcher = sim.switcher
-    fns = dict(element_forces=sim.forces.compute_kernel,
-               gather_to_masters=lambda: sim.active.gather_to_masters_kernel(sim.forces.f),
-               resolve_hanging=sim.active.resolve_hanging_kernel, sim_step=lambda: sim.advance(dt))
+def runs_of(setting, cfg):
+    """name -> scene: uniform linear and quadratic at every level; adaptive linear and quadratic
+    with the level selection condition alone (no indicator) and with the recovery indicator at
+    the scene's own defaults (labelled from the scene's values); adaptive quadratic over a sweep
+    of recovery_tol and the finest level (the sweep's copy of the defaults left out)."""
+    count = cfg["count"]
     out = {}
-    if run.adaptive:
-        o = sim.switching
-        rt = o.recovery_tol or 0.0
-        fns["switch_levels_pass"] = lambda: sim.switch_levels(o)
-        parts = dict(recover_nodal_strain=lambda: switcher.recover_nodal_strain(),
-                     mark_refinements=lambda: switcher.mark_refinements(o.max_level, rt, o.recovery_floor),
-                     mark_coarsenings=lambda: switcher.mark_coarsenings(o.hysteresis, o.coarsen_tol, rt,
-                                                                        o.recovery_floor),
-                     read_switch_counts=lambda: switcher.tally.to_numpy())
-        try:   # the parts of a switching pass (no switch happens in the forced-finest state)
-            for fn in parts.values():
-                fn()
-            sim.switch_levels(o)      # leaves no marks behind
-            fns.update(parts)
-        except (AttributeError, TypeError) as error:   # the simulator changed: skip the parts
-            out["parts_error"] = str(error)
-        fns["rebuild"] = sim.active.rebuild
-    for k in list(fns):   # a kernel the simulator no longer has (or calls differently) is left out
-        try:
-            fns[k]()
-        except (AttributeError, TypeError) as error:
-            out.setdefault("skipped", {})[k] = str(error)
-            del fns[k]
-    times = {k: [] for k in fns}
-    for _ in range(repeat):
-        for k, fn in fns.items():
-            times[k].append(time_call(fn, 1))
-    if run.adaptive:
-        sim.switch_levels()
-    out.update({k: float(np.median(v)) for k, v in times.items()})
+    for order in ("linear", "quadratic"):
+        for level in range(count):
+            out[f"uniform {order} L{level}"] = scene_for(setting, order, "uniform", count, level)[0]
+    defaults = base_scene().levels
+    default_max = count - 1 if defaults.max_level is None else defaults.max_level
+    for order in ("linear", "quadratic"):
+        out[f"adaptive {order}, condition alone (linear_tol={defaults.linear_tol:g})"] = scene_for(
+            setting, order, "adaptive", count, recovery_tol=None)[0]
+        out[f"adaptive {order} defaults (rt={defaults.recovery_tol:g}, max L{default_max})"] = scene_for(
+            setting, order, "adaptive", count)[0]
+    for max_level in cfg["max_levels"]:
+        for rt in cfg["recovery_tols"]:
+            if (rt, max_level) != (defaults.recovery_tol, default_max):
+                out[f"adaptive quadratic rt={rt:g} max L{max_level}"] = scene_for(
+                    setting, "quadratic", "adaptive", count, recovery_tol=rt, max_level=max_level)[0]
     return out
 
 
-PRE_DEFORM = 1e-3   # m: tip sag of the bending shape the overhead runs start from
-
-
-def pre_deform(run, sag=PRE_DEFORM):
-    """Start from a bent shape (tip sag ``sag``, y = -sag (x/L)^2) with its strains in tet_strain:
-    at rest every strain is exactly zero, so children and parent agree exactly and even a tiny
-    coarsen_tol would coarsen everything at the first switch pass."""
-    X = run.tree.vertex_rest
-    x = np.array(X, dtype=np.float64)
-    L = float(np.ptp(X[:, 0]))
-    x[:, 1] -= sag * ((X[:, 0] - X[:, 0].min()) / L) ** 2
-    run.set_positions(x)
-    run.sim.compute_forces()       # fills tet_strain of the active tets
-    sync()
-
-
-def overhead(cfg):
-    """Adaptive pipeline forced to the finest level (it can only coarsen, and coarsen_tol is tiny so
-    it never does) against the uniform pipeline, per step."""
-    scene = base_scene()
-    E = SETTINGS["small"]["E"]
-    rows = []
-    for count, steps in cfg["overhead_steps"].items():
-        finest = count - 1
-        common = dict(E=E, count=count)
-        specs = {"uniform": variant(scene, mode="uniform", **common),
-                 "adaptive (paper) at finest": variant(scene, mode="adaptive", start_level=finest, coarsen_tol=1e-12,
-                                                       recovery_tol=None, **common),
-                 "adaptive (recovery 0.25) at finest": variant(scene, mode="adaptive", start_level=finest,
-                                                               coarsen_tol=1e-12, recovery_tol=0.25, **common)}
-        runs = {n: make_run(s) for n, s in specs.items()}
-        for r in runs.values():
-            pre_deform(r)
-        dt = {n: r.current_dt() for n, r in runs.items()}
-        block = 4 * max(1, steps // 40)          # whole switching intervals
-        per = time_blocks(runs, steps, block, dt)
-        uni = quartiles(per["uniform"])
-        entry = dict(count=count, finest_tets=finest_tets(scene.geometry.cells, count), steps=steps, block=block,
-                     uniform=uni, variants={}, pre_deformation_m=PRE_DEFORM)
-        for n in specs:
-            q = quartiles(per[n])
-            m = min(len(per[n]), len(per["uniform"]))
-            ratio = quartiles(np.asarray(per[n][:m]) / np.asarray(per["uniform"][:m]))
-            stats = runs[n].sim.stats()
-            entry["variants"][n] = dict(step=q, ratio_to_uniform=ratio, active=stats["active"],
-                                        stayed_at_finest=stats["active_per_level"][finest] == entry["finest_tets"],
-                                        tet_updates_per_s=stats["active"] / q["median"])
-        entry["kernels"] = {n: kernel_breakdown(runs[n], repeat=cfg["kernel_repeat"])
-                            for n in ("uniform", "adaptive (recovery 0.25) at finest")}
-        rows.append(entry)
-        log(f"overhead {count}-level: uniform {uni['median'] * 1e3:.3f} ms/step; " + ", ".join(
-            f"{n} x{entry['variants'][n]['ratio_to_uniform']['median']:.3f}" for n in specs if n != "uniform"))
-        del runs
-    return rows
-
-
-def scale(cfg):
-    """Per-step time and tet updates per second of the uniform pipeline at several sizes; all sizes
-    are built first and timed in interleaved blocks (so a burst of load hits all of them)."""
-    scene = base_scene()
-    rows, runs, setup = {}, {}, {}
-    for cells, count in cfg["scale_sizes"]:
-        key = f"{cells}x{count}"
-        t0 = time.perf_counter()
-        sc = variant(scene, E=SETTINGS["small"]["E"], count=count, mode="uniform", cells=cells)
-        try:
-            runs[key] = make_run(sc)
-        except Exception as error:  # e.g. memory: report and go on
-            rows[key] = dict(cells=list(cells), count=count, failed=f"{type(error).__name__}: {error}")
-            log(f"scale {key}: failed ({error})")
-            continue
-        setup[key] = time.perf_counter() - t0
-        log(f"scale {key}: built in {setup[key]:.1f} s")
-    dt = {k: r.current_dt() for k, r in runs.items()}
-    blocks = cfg["scale_blocks"]
-    block = {}
-    for k, r in runs.items():
-        probe = time_call(lambda: r.step(dt[k]), 3)
-        block[k] = int(max(1, min(cfg["scale_max_steps"] // blocks, round(cfg["scale_seconds"] / blocks / probe))))
-    per = {k: [] for k in runs}
-    for b in range(blocks):
-        names = list(runs)
-        j = b % len(names)
-        for k in names[j:] + names[:j]:
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(block[k]):
-                runs[k].step(dt[k])
-            sync()
-            per[k].append((time.perf_counter() - t0) / block[k])
-    for (cells, count) in cfg["scale_sizes"]:
-        key = f"{cells}x{count}"
-        if key not in runs:
-            continue
-        run = runs[key]
-        q = quartiles(per[key])
-        active = run.sim.stats()["active"]
-        kern = kernel_breakdown(run, repeat=max(3, min(cfg["kernel_repeat"], int(0.5 / max(q["median"], 1e-9)))))
-        rows[key] = dict(cells=list(cells), count=count, tets=int(active), vertices=int(run.tree.vertex_count),
-                         all_level_tets=int(run.tree.tet_count), setup_s=setup[key], steps=blocks * block[key],
-                         block=block[key], step=q, tet_updates_per_s=active / q["median"],
-                         tet_updates_per_s_iqr=[active / q["q3"], active / q["q1"]], kernels=kern)
-        log(f"scale {key}: {active} tets, {q['median'] * 1e3:.3f} ms/step, "
-            f"{active / q['median'] / 1e6:.2f} M tet updates/s")
-    del runs
-    return [rows[f"{c}x{n}"] for c, n in cfg["scale_sizes"] if f"{c}x{n}" in rows]
-
-
-def scatter_probe(cfg):
-    """How much of the force and recovery passes is the float-atomic scatter to vertices: the same
-    scatter with trivial arithmetic, against writing the same values to a per-tet buffer."""
-    import taichi as ti
-
-    from sim.active_set import Count
-    count = cfg["big_levels"]
-    run = make_run(variant(base_scene(), E=SETTINGS["small"]["E"], count=count, mode="uniform"))
+def simulate(scene, window, samples, count):
+    """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime; returns its
+    measurements. The wall clock runs only while the body steps, not while samples are read."""
+    common.fresh_taichi()
+    run = common.make_run(scene)
     sim = run.sim
-    try:
-        buf = ti.Vector.field(3, float, (sim.model.tet_vertices.shape[0], 4))
+    tips, counts, times, tip_series = [], [], [], []
+    wall = 0.0
+    for k in range(1, samples + 1):
+        common.sync()
+        began = time.perf_counter()
+        run.advance_to(window * k / samples)
+        common.sync()
+        wall += time.perf_counter() - began
+        counts.append(sim.active.level_active_count.to_numpy()[:count].copy())
+        tip = -run.probe_displacements()["tip"][1]
+        times.append(run.time)
+        tip_series.append(tip)
+        if run.time >= 0.8 * window - 1e-12:
+            tips.append(tip)
+    counts = np.array(counts, dtype=float)
+    return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=run.time, steps=run.step_count,
+                wall_per_simulated_s=wall / run.time, switch_share=sim.switch_seconds / wall,
+                rebuilds=int(sim.rebuild_count), mean_active_per_level=counts.mean(axis=0).tolist(),
+                mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
+                series=dict(t=times, tip_m=tip_series))
 
-        @ti.kernel
-        def scatter_vec3():
-            for k in range(sim.active.counts[Count.ACTIVE]):
-                t = sim.active.active_list[k]
-                for j in ti.static(range(4)):
-                    sim.forces.f[sim.model.tet_vertices[t][j]] += 1e-9 * sim.state.x[sim.model.tet_vertices[t][j]]
 
-        @ti.kernel
-        def write_per_tet():
-            for k in range(sim.active.counts[Count.ACTIVE]):
-                t = sim.active.active_list[k]
-                for j in ti.static(range(4)):
-                    buf[t, j] = 1e-9 * sim.state.x[sim.model.tet_vertices[t][j]]
+def scaled_linear(setting, level, cfg):
+    """A uniform linear level too costly to run whole: ``scaled_steps`` steps timed and scaled
+    to wall time per simulated second; its tip error is the static solution's (stated)."""
+    count = level + 1
+    scene = scene_for(setting, "linear", "uniform", count, level)[0]
+    common.fresh_taichi()
+    run = common.make_run(scene)
+    dt = run.current_dt()
+    steps = cfg["scaled_steps"]
+    run.advance_to(10 * dt)
+    common.sync()
+    began = time.perf_counter()
+    run.advance_to(run.time + steps * dt)
+    common.sync()
+    per_step = (time.perf_counter() - began) / steps
+    static = elements.static_tips("linear", count, SETTINGS_BENCH[setting][1])[level]
+    active = int(run.sim.active.level_active_count.to_numpy()[level])
+    return dict(tip_m=static["tip_m"], wall_per_simulated_s=per_step / dt, step_ms=1e3 * per_step, dt=dt,
+                timed_steps=steps, mean_active=float(active), switch_share=0.0, scaled=True,
+                mean_active_per_level=[0.0] * level + [float(active)],
+                note=f"{steps} steps timed and scaled to a simulated second; tip error of the static solution")
 
-        @ti.kernel
-        def scatter_vec6_weight():
-            for k in range(sim.active.counts[Count.ACTIVE]):
-                t = sim.active.active_list[k]
-                for j in ti.static(range(4)):
-                    i = sim.model.tet_vertices[t][j]
-                    sim.switcher.node_strain[i] += sim.state.tet_strain[t]
-                    sim.switcher.node_weight[i] += 1.0
 
-        fns = dict(element_forces=sim.forces.compute_kernel, recover_nodal_strain=sim.switcher.recover_nodal_strain,
-                   scatter_vec3_atomic=scatter_vec3, write_per_tet_buffer=write_per_tet,
-                   scatter_vec6_weight_atomic=scatter_vec6_weight)
-        for fn in fns.values():
-            fn()
-    except Exception as error:   # the simulator's fields changed: skip
-        return dict(failed=f"{type(error).__name__}: {error}")
-    times = {k: [] for k in fns}
-    for _ in range(cfg["kernel_repeat"]):
-        for k, fn in fns.items():
-            times[k].append(time_call(fn, 1))
-    active = sim.stats()["active"]
-    out = dict(count=count, tets=int(active), ms={k: 1e3 * float(np.median(v)) for k, v in times.items()})
-    log("scatter probe: " + ", ".join(f"{k} {v:.2f} ms" for k, v in out["ms"].items()))
+def measure(setting, cfg, large_reference=None):
+    """One setting's runs and reference. The small settings' reference is the converged static
+    tip; "large"'s is Richardson over its own settled uniform quadratic runs."""
+    material, cells = SETTINGS_BENCH[setting]
+    count = cfg["count"]
+    theory = scene_for(setting, "quadratic", "uniform", count, 0)[1]
+    window = cfg["window_periods"] * theory["period1"]
+    rows = {}
+    for name, scene in runs_of(setting, cfg).items():
+        t0 = time.perf_counter()
+        rows[name] = simulate(scene, window, cfg["samples"], count)
+        r = rows[name]
+        log(f"{setting} {name}: tip {1e3 * r['tip_m']:.4f} mm, {r['wall_per_simulated_s']:.3f} s per "
+            f"simulated s, mean active {r['mean_active']:.0f}, switching {100 * r['switch_share']:.1f} % "
+            f"({time.perf_counter() - t0:.1f} s)")
+    for level in sorted(set([cfg["scaled_linear"].get(setting)]) - {None}):
+        rows[f"uniform linear L{level} (scaled)"] = scaled_linear(setting, level, cfg)
+    out = dict(cells=cells, material=material, E=SETTINGS[material]["E"], window_s=window,
+               period1_beam_theory_s=theory["period1"], runs=rows)
+    if material == "small":
+        static = [r["tip_m"] for r in elements.static_tips("quadratic", cfg["static_levels"][setting], cells)]
+        reference, rate = elements.richardson(static) if len(static) >= 3 else elements.richardson(
+            [static[0]] + static, 2.0)
+        pairs = [elements.richardson(static[:L + 1], 2.0)[0] for L in range(1, len(static))]
+        out.update(reference_kind="converged static tip: Richardson over uniform quadratic static solutions "
+                                  f"L0-L{len(static) - 1}", static_quadratic_tips_m=static,
+                   reference_spread=max(abs(p / reference - 1.0) for p in pairs))
+    else:
+        dynamic = [rows[f"uniform quadratic L{L}"]["tip_m"] for L in range(count)]
+        monotone = len(dynamic) >= 3 and (dynamic[1] - dynamic[0]) * (dynamic[2] - dynamic[1]) > 0
+        # not converging monotonically (no observed rate): the clamped edges' cap, 2
+        reference, rate = elements.richardson(dynamic if len(dynamic) >= 3 else [dynamic[0]] + dynamic,
+                                              None if monotone else 2.0)
+        pairs = [elements.richardson(dynamic[:L + 1], 2.0)[0] for L in range(1, len(dynamic))]
+        out.update(reference_kind=f"Richardson over this setting's settled uniform quadratic runs L0-L{count - 1}",
+                   dynamic_quadratic_tips_m=dynamic,
+                   reference_spread=max(abs(p / reference - 1.0) for p in pairs))
+    out.update(reference_tip_m=reference, richardson_rate=rate)
+    for name, r in rows.items():
+        r["tip_error"] = r["tip_m"] / reference - 1.0
+        log(f"{setting} {name}: tip error {100 * r['tip_error']:+.2f} %")
     return out
 
 
-def precompute(cfg):
-    """Cold (fresh cache folder) and cached precompute time of each scene file."""
+# ---------------------------------------------------------------- the first bending frequency
+def fit_frequency(t, y, guess):
+    """Least-squares fit of y(t) = a + exp(-s t) (b cos w t + c sin w t); returns w (rad/s)."""
+    from scipy.optimize import least_squares
+    t, y = np.asarray(t, float), np.asarray(y, float)
+
+    def residual(p):
+        a, s, b, c, w = p
+        return a + np.exp(-s * t) * (b * np.cos(w * t) + c * np.sin(w * t)) - y
+    scale = float(np.ptp(y)) or 1.0
+    best = None
+    for w0 in (0.9 * guess, guess, 1.1 * guess):   # a few starts: the fit is not convex in w
+        fit = least_squares(residual, [float(np.mean(y)), 0.0, -scale / 2, 0.0, w0])
+        if best is None or fit.cost < best.cost:
+            best = fit
+    return float(best.x[4]), float(np.sqrt(np.mean(best.fun ** 2)) / scale)
+
+
+def modal_omega(setting, levels, count_for_tree):
+    """The first vertical bending angular frequency of each uniform quadratic level (scikit-fem's
+    generalized eigenproblem K phi = omega^2 M phi, consistent mass)."""
+    from hierarchy.tree import build_hierarchy
+    from sim.body import level0_mesh
+    from sim.scene import fixed_mask
+    from tests.fem_reference import first_frequencies
+    scene = scene_for(setting, "quadratic", "uniform", count_for_tree, 0)[0]
+    vertices, tets, _, _ = level0_mesh(scene.geometry)
+    tree = build_hierarchy(vertices, tets, count_for_tree, quadratic=True)
+    X = tree.vertex_rest
+    fixed = fixed_mask(scene, X)
+    out = []
+    for level in levels:
+        in_level = tree.tet_level == level
+        nodes = tree.tet_nodes[in_level]
+        omega, modes = first_frequencies(X, tree.tet_vertices[in_level], scene.material.C,
+                                         scene.material.density, fixed, order=2, edge_nodes=nodes[:, 4:], count=2)
+        # A square section bends vertically and sideways at nearly one frequency, and the mesh
+        # mixes the two into diagonal modes. Gravity excites the vertical one: the combination
+        # c of the pair with the most vertical motion (largest c^T Y c, Y the modes' vertical
+        # inner products), whose frequency is the Rayleigh quotient sum c_i^2 omega_i^2 (the
+        # modes are mass-orthonormal).
+        vertical_motion = np.einsum("in,jn->ij", modes[:, :, 1], modes[:, :, 1])
+        c = np.linalg.eigh(vertical_motion)[1][:, -1]
+        vertical = float(np.sqrt(np.sum(c ** 2 * omega ** 2)))
+        out.append(vertical)
+        log(f"modal quadratic L{level}: bending pair {omega[0]:.4f}, {omega[1]:.4f} rad/s, vertical {vertical:.4f}")
+    return out
+
+
+def frequency(cfg):
+    """Undamped runs of uniform quadratic levels: the first bending frequency fitted to the tip's
+    oscillation, against the converged modal value (Richardson over the modal levels)."""
+    f = cfg["frequency"]
+    setting = f["setting"]
+    count = max(max(f["levels"]), max(f["modal_levels"])) + 1
+    first = modal_omega(setting, f["modal_levels"], count)
+    converged, rate = elements.richardson(first if len(first) >= 3 else [first[0]] + first,
+                                          None if len(first) >= 3 else 2.0)
+    rows = {}
+    for level in f["levels"]:
+        scene, theory = scene_for(setting, "quadratic", "uniform", count, level, damped=False)
+        window = f["periods"] * theory["period1"]
+        r = simulate(scene, window, max(40, int(60 * f["periods"])), count)
+        omega, misfit = fit_frequency(r["series"]["t"], r["series"]["tip_m"], theory["omega1"])
+        rows[f"uniform quadratic L{level}"] = dict(omega_fit=omega, fit_rms_rel=misfit,
+                                                   modal_omega=first[f["modal_levels"].index(level)]
+                                                   if level in f["modal_levels"] else None,
+                                                   error=omega / converged - 1.0)
+        log(f"frequency L{level}: fitted {omega:.3f} rad/s, {100 * (omega / converged - 1):+.2f} % of the converged "
+            f"modal {converged:.3f} (fit misfit {100 * misfit:.2f} %)")
+    return dict(setting=setting, beam_theory_omega=beam_theory(base_scene(), SETTINGS[SETTINGS_BENCH[setting][0]]["E"])
+                ["omega1"], modal_omega_per_level=first, converged_omega=converged, richardson_rate=rate, runs=rows)
+
+
+# ---------------------------------------------------------------- fixed costs, real time, worst case
+def step_overhead(cfg):
+    """The fixed cost of a step: the median wall time per step of the smallest body (one cube,
+    6 quadratic tets, no switching) on the serial path (several steps a launch) and on the
+    parallel one (a launch a step)."""
+    scene = dataclasses.replace(base_scene(), levels=dataclasses.replace(
+        base_scene().levels, element="quadratic", count=1, mode="uniform", uniform_level=0))
+    scene = dataclasses.replace(scene, probes={}, geometry=dataclasses.replace(
+        scene.geometry, cells=(1, 1, 1), size=(0.125, 0.125, 0.125)))
+    common.fresh_taichi()
+    run = common.make_run(scene)
+    default_path = "serial" if run.sim.serial_max_active > 0 else "parallel"
+    out = {}
+    for path, serial_max in (("serial", 10 ** 9), ("parallel", 0)):
+        run.sim.serial_max_active = serial_max
+        dt = run.current_dt()
+        run.advance_to(run.time + 10 * dt)   # compiles this path's kernel
+        per_step = []
+        for _ in range(cfg["overhead_blocks"]):
+            steps = cfg["overhead_steps"]
+            common.sync()
+            began = time.perf_counter()
+            run.advance_to(run.time + steps * dt)
+            common.sync()
+            per_step.append((time.perf_counter() - began) / steps)
+        out[f"step_overhead_ms_{path}"] = 1e3 * float(np.median(per_step))
+    out["step_overhead_ms"] = out[f"step_overhead_ms_{default_path}"]   # what a run here takes
+    log(f"step overhead {out['step_overhead_ms_serial']:.4f} ms serial, {out['step_overhead_ms_parallel']:.4f} ms "
+        f"parallel")
+    return out
+
+
+def real_time(cfg):
+    """Simulated seconds per wall second of each shipped scene's default run, headless: with the
+    null renderer, and writing a PNG per frame with the renderer `--headless` picks. The first
+    ``real_time_frames`` frames, or fewer when they take over ``real_time_wall_s``; set-up and
+    the first rendered frame (compilation) are not timed."""
     from sim.loading import load_scene, scene_files
-    from sim.runner import prepare_body
-    paths = scene_files()
-    if cfg["precompute_scenes"] != "all":
-        paths = [p for p in paths if os.path.basename(p) in cfg["precompute_scenes"]]
-    rows = []
+    from sim.output import surface_frame
+    from sim.render import FrameWriter, make_viewer
+    paths = [p for p in scene_files() if cfg["real_time_scenes"] == "all"
+             or os.path.basename(p) in cfg["real_time_scenes"]]
+    null, images, frames_timed, renderer = {}, {}, {}, None
     for path in paths:
         name = os.path.basename(path)
-        with tempfile.TemporaryDirectory(prefix="bench_cache_") as tmp:
-            try:
-                scene = load_scene(path)
-                t0 = time.perf_counter()
-                tree, _, cold = prepare_body(scene, SCENES_DIR, cache_dir=tmp, log=quiet)
-                cold_total = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                _, _, warm = prepare_body(scene, SCENES_DIR, cache_dir=tmp, log=quiet)
-                warm_total = time.perf_counter() - t0
-            except Exception as error:
-                rows.append(dict(scene=name, failed=f"{type(error).__name__}: {error}"))
-                log(f"precompute {name}: failed ({error})")
-                continue
-        rows.append(dict(scene=name, levels=int(tree.level_count), tets=[int(c) for c in tree.level_tet_count],
-                         distinct_problems=int(getattr(cold, "distinct_problems", -1)),
-                         cold_s=float(cold.seconds), cold_cache_hit=bool(cold.cache_hit),
-                         cached_s=float(warm.seconds), cached_cache_hit=bool(warm.cache_hit),
-                         cold_setup_total_s=cold_total, cached_setup_total_s=warm_total))
-        log(f"precompute {name}: cold {cold.seconds:.2f} s, cached {warm.seconds:.3f} s "
-            f"(set-up {cold_total:.2f} / {warm_total:.2f} s)")
-    return rows
+        scene = load_scene(path)
+        for with_images in (False, True):
+            common.fresh_taichi()
+            run = common.make_run(scene)
+            viewer, writer = None, None
+            if with_images:
+                viewer = make_viewer(renderer or "auto", scene.render, ground_height=scene.simulation.ground_height)
+                renderer = viewer.name
+                writer = FrameWriter(tempfile.mkdtemp(prefix="bench-frames-"), video=False,
+                                     fps=round(1 / scene.simulation.frame_time))
+                writer.write(viewer.render(surface_frame(run, scene.render.color_by)))
+            wall, frames = 0.0, 0
+            while frames < min(cfg["real_time_frames"], scene.simulation.frames) and wall < cfg["real_time_wall_s"]:
+                common.sync()
+                began = time.perf_counter()
+                run.advance_frame()
+                if with_images:
+                    writer.write(viewer.render(surface_frame(run, scene.render.color_by)))
+                common.sync()
+                wall += time.perf_counter() - began
+                frames += 1
+            if with_images:
+                writer.finish()
+                viewer.close()
+                images[name] = run.time / wall
+            else:
+                null[name] = run.time / wall
+                frames_timed[name] = frames
+        log(f"real time {name}: {null[name]:.4f} (null renderer), {images[name]:.4f} ({renderer}, PNG) simulated s "
+            f"per wall s over {frames_timed[name]} frames")
+    return dict(real_time_factor=null, real_time_factor_images=images, frames=frames_timed, renderer=renderer)
 
 
-# ---------------------------------------------------------------- main
-def machine_info(backend):
-    info = dict(date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-                platform=platform.platform(), processor=platform.processor() or platform.machine(),
-                python=platform.python_version(), cpu_count=os.cpu_count(), numpy=np.__version__, **backend)
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    info["cpu_model"] = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    if hasattr(os, "getloadavg"):
-        info["load_average_start"] = list(os.getloadavg())
-    return info
+def worst_case(cfg):
+    """Everything at the finest level, under a load that keeps the switching passes busy: the
+    soft beam swinging under gravity with a tight recovery_tol (almost everything refined) and
+    coarsening allowed (coarsen_tol, hysteresis 1), so tets coarsen and refine again as the
+    stress moves. Cost per step against the uniform finest run; how many passes switched."""
+    w = cfg["worst_case"]
+    count = cfg["count"]
+    finest = count - 1
+    theory = scene_for(w["setting"], "quadratic", "uniform", count, finest)[1]
+    window = w["periods"] * theory["period1"]
+    scenes = {"uniform quadratic finest": scene_for(w["setting"], "quadratic", "uniform", count, finest)[0],
+              "adaptive quadratic, switching": scene_for(
+                  w["setting"], "quadratic", "adaptive", count, recovery_tol=w["recovery_tol"], start_level=finest,
+                  coarsen_tol=w["coarsen_tol"], hysteresis=w["hysteresis"])[0]}
+    out = {}
+    for name, scene in scenes.items():
+        common.fresh_taichi()
+        run = common.make_run(scene)
+        sim = run.sim
+        interval = scene.levels.switch_interval
+        passes = switched = 0
+        wall = 0.0
+        while run.time < window:
+            common.sync()
+            began = time.perf_counter()
+            _, switches = run.advance_to(run.time + interval * run.current_dt())   # one switching interval
+            common.sync()
+            wall += time.perf_counter() - began
+            passes += 1
+            switched += switches.refined + switches.coarsened > 0
+        counts = sim.active.level_active_count.to_numpy()[:count]
+        out[name] = dict(steps=run.step_count, ms_per_step=1e3 * wall / run.step_count,
+                         passes=passes, passes_that_switched=int(switched), rebuilds=int(sim.rebuild_count),
+                         switch_share=sim.switch_seconds / wall, final_active_per_level=counts.tolist())
+        log(f"worst case {name}: {out[name]['ms_per_step']:.3f} ms/step, {switched} of {passes} intervals switched")
+    adaptive, uniform = out["adaptive quadratic, switching"], out["uniform quadratic finest"]
+    return dict(setting=w["setting"], window_s=window, runs=out,
+                ratio_to_uniform=adaptive["ms_per_step"] / uniform["ms_per_step"],
+                switched_fraction=adaptive["passes_that_switched"] / max(adaptive["passes"], 1))
 
 
-def to_jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    return value
+# ---------------------------------------------------------------- the summary
+def cheapest(rows, fam, target):
+    """The cheapest run of family ``fam`` within ``target`` tip error, or None."""
+    ok = [(r["wall_per_simulated_s"], name) for name, r in rows.items()
+          if family(name) == fam and abs(r["tip_error"]) <= target]
+    return min(ok)[1] if ok else None
 
 
-def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="small sizes and few steps (a smoke test, ~2 min)")
-    p.add_argument("--arch", choices=["cpu", "cuda", "vulkan", "metal"], default="cpu", help="Taichi backend")
-    p.add_argument("--precision", choices=["f32", "f64"], default="f32", help="floating point of the fields")
-    p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
-    p.add_argument("--out", help="output folder (default: bench/, or a temporary folder with --quick)")
-    p.add_argument("--static-levels", type=int, help="uniform levels settled against beam theory "
-                   "(default 3; 4 adds the 98304-tet level, several minutes more)")
-    args = p.parse_args(argv)
-    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
-    bad = [s for s in sections if s not in SECTIONS]
-    if bad:
-        p.error(f"--sections: unknown {', '.join(bad)} (choose from {', '.join(SECTIONS)})")
-    args.sections = sections
-    return args
+def equal_accuracy(settings):
+    out = []
+    for setting, res in settings.items():
+        rows = res["runs"]
+        for target in TARGETS:
+            best = {fam: cheapest(rows, fam, target) for fam in FAMILIES}
+            cost = {fam: rows[name]["wall_per_simulated_s"] if name else None for fam, name in best.items()}
+            ad = cost["adaptive"]
+            uniform = [c for fam, c in cost.items() if fam != "adaptive" and c is not None]
+            row = dict(setting=setting, target_error=target, best_uniform_linear=best["uniform linear"],
+                       best_uniform_quadratic=best["uniform quadratic"], best_adaptive=best["adaptive"],
+                       speedup_vs_linear=cost["uniform linear"] / ad if ad and cost["uniform linear"] else None,
+                       speedup_vs_uniform_quadratic=cost["uniform quadratic"] / ad
+                       if ad and cost["uniform quadratic"] else None,
+                       speedup_vs_best_uniform=min(uniform) / ad if ad and uniform else None)
+            if ad and cost["uniform linear"] is None:
+                # no linear level run reaches it: the finest one run is cheaper than what would
+                linear = [r["wall_per_simulated_s"] for n, r in rows.items() if family(n) == "uniform linear"]
+                row["speedup_vs_linear_lower_bound"] = max(linear) / ad
+            out.append(row)
+    return out
+
+
+def goals(result):
+    """Issue 16's goals, each with its measured figure and whether it is met (None: not measured)."""
+    rows = {(r["setting"], r["target_error"]): r for r in result["summary"]["equal_accuracy"]}
+
+    def ratio(setting, target, key):
+        r = rows.get((setting, target))
+        return None if r is None else (r.get(key) or r.get(key + "_lower_bound"))
+    out = []
+
+    def goal(text, value, at_least=None, at_most=None):
+        met = None if value is None else (value >= at_least if at_least is not None else value <= at_most)
+        out.append(dict(goal=text, measured=value, met=met))
+    goal("small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run",
+         ratio("small", 0.02, "speedup_vs_linear"), at_least=30.0)
+    goal("small, 2 %: adaptive no slower than the cheapest uniform quadratic run",
+         ratio("small", 0.02, "speedup_vs_uniform_quadratic"), at_least=1.0)
+    goal("small_coarse_base, 2 %: adaptive >= 2x cheaper than the cheapest uniform quadratic run",
+         ratio("small_coarse_base", 0.02, "speedup_vs_uniform_quadratic"), at_least=2.0)
+    goal("large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order",
+         ratio("large", 0.05, "speedup_vs_best_uniform"), at_least=2.0)
+    wc = result.get("worst_case")
+    goal("everything refined, switching: at most 1.1x uniform per step", wc and wc["ratio_to_uniform"], at_most=1.1)
+    rt = result["summary"].get("real_time_factor", {}).get("cantilever.py")
+    goal("the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
+    so = result["summary"].get("step_overhead_ms")
+    goal("step overhead at most 0.03 ms", so, at_most=0.03)
+    return out
+
+
+def summarize(result):
+    fixed, rt = result.get("fixed_costs", {}), result.get("real_time", {})
+    result["summary"] = dict(commit=result["commit"]["commit"], command=result["command"],
+                             equal_accuracy=equal_accuracy(result["settings"]),
+                             step_overhead_ms=fixed.get("step_overhead_ms"),
+                             real_time_factor=rt.get("real_time_factor", {}),
+                             real_time_factor_images=rt.get("real_time_factor_images", {}),
+                             worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"))
+    result["summary"]["goals"] = goals(result)
+    return result
+
+
+# ---------------------------------------------------------------- report
+def percent_text(v):
+    return "-" if v is None else f"{100 * v:+.2f} %"
+
+
+def ratio_text(v):
+    return "-" if v is None else f"{v:.2f}x"
+
+
+def write_markdown(result, path):
+    m = result["machine"]
+    lines = ["# Benchmark: cost at equal accuracy, adaptive against uniform (bench/run.py)", "",
+             f"Machine: {m.get('cpu_model', '?')}, {m['cpu_count']} cores, Taichi {m.get('taichi', '?')} on "
+             f"{m['backend']}, {m['precision']}; {m['date']}; commit {result['commit']['commit'][:10]}"
+             f"{' (with local changes)' if result['commit']['changed_files'] else ''}; command "
+             f"`{result['command']}`; {result['wall_s']:.0f} s.", "",
+             "Tip error: the settled tip (mean over the last fifth of the window, damped near critically) against "
+             "the setting's converged reference. Cost: wall time per simulated second, switching passes included, "
+             "every run in this one process, one after another.", "", "## Goals (issue 16)", "",
+             "| goal | measured | met |", "|---|---|---|"]
+    for g in result["summary"]["goals"]:
+        value = "-" if g["measured"] is None else f"{g['measured']:.3g}"
+        lines.append(f"| {g['goal']} | {value} | {'-' if g['met'] is None else ('yes' if g['met'] else 'no')} |")
+    lines += ["", "## Equal accuracy", "", "Cheapest run of each family within the target; speed-ups are ratios of "
+              "wall time per simulated second (`>` a lower bound: no uniform linear level run reaches the target, "
+              "and the finest one run costs that much).", "",
+              "| setting | target | best uniform linear | best uniform quadratic | best adaptive | vs linear | "
+              "vs uniform quadratic | vs best uniform |", "|---|---|---|---|---|---|---|---|"]
+    for r in result["summary"]["equal_accuracy"]:
+        vs_linear = ratio_text(r["speedup_vs_linear"]) if r["speedup_vs_linear"] is not None else (
+            f"> {r['speedup_vs_linear_lower_bound']:.1f}x" if r.get("speedup_vs_linear_lower_bound") else "-")
+        lines.append(f"| {r['setting']} | {100 * r['target_error']:g} % | {r['best_uniform_linear'] or '-'} | "
+                     f"{r['best_uniform_quadratic'] or '-'} | {r['best_adaptive'] or '-'} | {vs_linear} | "
+                     f"{ratio_text(r['speedup_vs_uniform_quadratic'])} | {ratio_text(r['speedup_vs_best_uniform'])} |")
+    lines.append("")
+    for setting, res in result["settings"].items():
+        levels = ", ".join(f"L{k}" for k in range(result["config"]["count"]))
+        lines += [f"## {setting}: E = {res['E']:g} Pa, {res['cells'][1]} cube(s) across the height at level 0", "",
+                  f"Reference tip {res['reference_tip_m'] * 1e3:.4f} mm: {res['reference_kind']}, observed rate "
+                  f"{res['richardson_rate']:.2f}, spread of the pairwise extrapolations at rate 2 "
+                  f"{100 * res['reference_spread']:.2f} %; window {res['window_s']:.3f} s simulated (two bending "
+                  "periods of beam theory).", "",
+                  f"| run | tip error | wall s / simulated s | mean active ({levels}) | switching share |",
+                  "|---|---|---|---|---|"]
+        for name, r in res["runs"].items():
+            per = ", ".join(f"{n:.0f}" for n in r["mean_active_per_level"])
+            note = f" ({r['note']})" if r.get("note") else ""
+            lines.append(f"| {name}{note} | {percent_text(r['tip_error'])} | {r['wall_per_simulated_s']:.3g} | {per} | "
+                         f"{100 * r['switch_share']:.1f} % |")
+        lines.append("")
+    if "frequency" in result:
+        fr = result["frequency"]
+        lines += ["## First bending frequency", "",
+                  f"{fr['setting']}: converged modal omega_1 = {fr['converged_omega']:.3f} rad/s (Richardson over "
+                  f"uniform quadratic levels, rate {fr['richardson_rate']:.2f}; beam theory "
+                  f"{fr['beam_theory_omega']:.3f}). Fitted to the undamped tip of each run:", "",
+                  "| run | fitted omega_1 (rad/s) | its level's modal omega_1 | error against converged | fit misfit |",
+                  "|---|---|---|---|---|"]
+        for name, r in fr["runs"].items():
+            modal = "-" if r["modal_omega"] is None else f"{r['modal_omega']:.3f}"
+            lines.append(f"| {name} | {r['omega_fit']:.3f} | {modal} | {percent_text(r['error'])} | "
+                         f"{100 * r['fit_rms_rel']:.2f} % |")
+        lines.append("")
+    s = result["summary"]
+    lines += ["## Fixed costs and real time", ""]
+    if s["step_overhead_ms"] is not None:
+        fc = result["fixed_costs"]
+        lines += [f"One step of the smallest body (one cube, 6 quadratic tets): {fc['step_overhead_ms_serial']:.4f} ms "
+                  f"on the serial path (several steps a launch, the CPU default for small active sets), "
+                  f"{fc['step_overhead_ms_parallel']:.4f} ms with a launch a step.", ""]
+    if s["real_time_factor"]:
+        rt = result["real_time"]
+        lines += [f"Simulated seconds per wall second of each shipped scene as shipped, headless (first frames, "
+                  f"set-up not counted): with the null renderer, and writing PNGs ({rt['renderer']}).", "",
+                  "| scene | null renderer | with images | frames timed |", "|---|---|---|---|"]
+        for name, v in s["real_time_factor"].items():
+            lines.append(f"| {name} | {v:.4f} | {s['real_time_factor_images'][name]:.4f} | {rt['frames'][name]} |")
+        lines.append("")
+    if "worst_case" in result:
+        wc = result["worst_case"]
+        lines += ["## Worst case: everything refined, switching", "",
+                  f"{wc['setting']}, {wc['window_s']:.3f} s simulated: adaptive {wc['ratio_to_uniform']:.3f}x the "
+                  f"uniform finest run per step; {100 * wc['switched_fraction']:.0f} % of its switching intervals "
+                  "refined or coarsened something.", "",
+                  "| run | ms / step | intervals that switched | rebuilds | switching share | final active per level |",
+                  "|---|---|---|---|---|---|"]
+        for name, r in wc["runs"].items():
+            lines.append(f"| {name} | {r['ms_per_step']:.3f} | {r['passes_that_switched']} of {r['passes']} | "
+                         f"{r['rebuilds']} | {100 * r['switch_share']:.1f} % | {r['final_active_per_level']} |")
+        lines.append("")
+    lines += ["![tip error against cost](results.png)", ""]
+    with open(path, "w") as handle:
+        handle.write("\n".join(lines))
+
+
+def pareto(points):
+    """The points no other point beats in both error and cost, by increasing error."""
+    front, best = [], float("inf")
+    for x, y in sorted(points):
+        if y < best:
+            front.append((x, y))
+            best = y
+    return front
+
+
+def plot(result, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    settings = list(result["settings"])
+    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 5), squeeze=False)
+    styles = {"uniform linear": ("tab:red", "s"), "uniform quadratic": ("tab:blue", "o"),
+              "adaptive": ("tab:green", "^")}
+    for ax, setting in zip(axes.ravel(), settings):
+        rows = result["settings"][setting]["runs"]
+        for fam, (colour, marker) in styles.items():
+            names = [n for n in rows if family(n) == fam]
+            pts = [(max(abs(rows[n]["tip_error"]), 1e-4), rows[n]["wall_per_simulated_s"]) for n in names]
+            ax.scatter(*zip(*pts), color=colour, marker=marker, label=fam, zorder=3)
+            front = pareto(pts)
+            ax.step(*zip(*front), where="post", color=colour, alpha=0.6, lw=1.2)
+            for n, (x, y) in zip(names, pts):
+                ax.annotate(n.replace(fam, "").replace("quadratic", "q").replace("linear", "lin").strip(" ,"),
+                            (x, y), fontsize=6, alpha=0.7, xytext=(3, 2), textcoords="offset points")
+        for target in TARGETS:
+            ax.axvline(target, color="0.75", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("|tip error| against the converged reference")
+        ax.set_ylabel("wall s per simulated s")
+        res = result["settings"][setting]
+        ax.set_title(f"{setting}: E {res['E']:g} Pa, {res['cells'][1]} cube(s) across at level 0", fontsize=9)
+        ax.legend(fontsize=8, title="lines: Pareto fronts", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(result, out_dir):
+    """results.json (written whole to a temporary name first), results.md, results.png."""
+    path = os.path.join(out_dir, "results.json")
+    with open(path + ".tmp", "w") as handle:
+        json.dump(common.to_jsonable(result), handle, indent=1)
+    os.replace(path + ".tmp", path)
+    write_markdown(result, os.path.join(out_dir, "results.md"))
+    plot(result, os.path.join(out_dir, "results.png"))
+
+
+SECTIONS = ("accuracy", "frequency", "overhead", "real_time", "worst_case")
 
 
 def main(argv=None):
-    args = parse_args(sys.argv[1:] if argv is None else argv)
-    os.chdir(ROOT)
-    cfg = dict(cases.QUICK if args.quick else cases.FULL)
-    if args.static_levels:
-        cfg["static_levels"] = args.static_levels
-    out_dir = args.out or (os.path.join(tempfile.gettempdir(), "adaptive_fem_bench_quick") if args.quick else HERE)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes and windows, output to a temporary folder")
+    parser.add_argument("--report", action="store_true", help="rewrite results.md and .png from results.json")
+    parser.add_argument("--out", help="output folder (default: bench/, or a temporary one with --quick)")
+    parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
+    args = parser.parse_args(argv)
+    sections = [s for s in args.sections.split(",") if s]
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        parser.error(f"--sections: unknown {', '.join(sorted(unknown))} (choose from {', '.join(SECTIONS)})")
+    out_dir = args.out or (tempfile.mkdtemp(prefix="bench-quick-") if args.quick else HERE)
     os.makedirs(out_dir, exist_ok=True)
-    backend = init_taichi(args.arch, args.precision)
-    results = dict(machine=machine_info(backend), config={k: v for k, v in cfg.items()}, sections=args.sections)
-    log(f"benchmark ({cfg['name']}) on {backend['backend']} ({results['machine'].get('cpu_model', '')}, "
-        f"{os.cpu_count()} cores); output {out_dir}")
-    if "precompute" in args.sections:    # first: no precompute of this process has run yet
-        results["precompute"] = precompute(cfg)
-    if "static" in args.sections:
-        results["static"] = static_deflection(cfg)
-    if "dynamics" in args.sections:
-        results["dynamics"] = []
-        for big in (False, True):
-            count = cfg["big_levels"] if big else cfg["base_levels"]
-            for setting in (cfg["big_settings"] if big else ("small", "large")):
-                results["dynamics"].append(dynamics_group(cfg, count, setting, big))
-    if "overhead" in args.sections:
-        results["overhead"] = overhead(cfg)
-    if "scale" in args.sections:
-        results["scale"] = scale(cfg)
-        results["scatter_probe"] = scatter_probe(cfg)
-    results["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    results["wall_s"] = time.perf_counter() - T0
-    results = to_jsonable(results)
-    with open(os.path.join(out_dir, "results.json"), "w") as handle:
-        json.dump(results, handle, indent=1)
-    import report
-    report.write_markdown(results, os.path.join(out_dir, "results.md"))
-    report.plots(results, out_dir)
-    log(f"done in {results['wall_s']:.0f} s: {out_dir}/results.json, results.md and plots")
+    if args.report:
+        with open(os.path.join(out_dir, "results.json")) as handle:
+            write_outputs(summarize(json.load(handle)), out_dir)
+        return 0
+    cfg = QUICK if args.quick else FULL
+    backend = common.fresh_taichi()
+    command = "python bench/run.py" + "".join(f" {a}" for a in (sys.argv[1:] if argv is None else argv))
+    result = dict(config=cfg, machine=common.machine_info(backend),
+                  commit=common.git_commit(own_files=("bench/results.",)), command=command, settings={})
+    if "overhead" in sections:
+        result["fixed_costs"] = step_overhead(cfg)
+    if "accuracy" in sections:
+        for setting in cfg["settings"]:
+            result["settings"][setting] = measure(setting, cfg)
+    if "frequency" in sections:
+        result["frequency"] = frequency(cfg)
+    if "worst_case" in sections:
+        result["worst_case"] = worst_case(cfg)
+    if "real_time" in sections:
+        result["real_time"] = real_time(cfg)
+    result["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    result["wall_s"] = time.perf_counter() - common.T0
+    write_outputs(summarize(result), out_dir)
+    log(f"wrote {out_dir}/results.json, .md, .png in {result['wall_s']:.0f} s")
     return 0
 
 

@@ -8,6 +8,7 @@ with it is evidence, not a tautology.
 import numpy as np
 from skfem import (Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector, MeshTet,
                    condense, solve)
+from skfem.helpers import dot
 
 # Tet edges in the project's order (corner indices of a tet); edge_nodes[:, k] sits on EDGES[k].
 EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
@@ -26,9 +27,15 @@ def _elasticity(u, v, w):
     return np.einsum("ij...,i...,j...->...", w.C, _engineering_strain(v.grad), _engineering_strain(u.grad))
 
 
-def _assemble(vertices, tets, C, order, edge_nodes):
+@BilinearForm
+def _unit_mass(u, v, w):
+    return dot(u, v)
+
+
+def _assemble(vertices, tets, C, order, edge_nodes, density=None):
     """Stiffness K (skfem DOFs) and dof_of (N, 3): the DOF of each component at each project
-    vertex, -1 where the vertex is not a node."""
+    vertex, -1 where the vertex is not a node. With a density (kg/m^3): (K, M, dof_of), M the
+    consistent mass matrix."""
     vertices = np.asarray(vertices, dtype=np.float64)
     tets = np.asarray(tets, dtype=np.int64)
     N, T = len(vertices), len(tets)
@@ -63,7 +70,33 @@ def _assemble(vertices, tets, C, order, edge_nodes):
         if len(np.unique(nodes)) != len(nodes) or np.isin(nodes, corners).any():
             raise ValueError("edge_nodes must be distinct vertices, none of them a corner")
         dof_of[nodes] = basis.edge_dofs.T
+    if density is not None:
+        # the mass integrand has degree 2 x order: a basis of the same DOFs integrating it exactly
+        exact = Basis(mesh, element, intorder=2 * order)
+        return K, density * _unit_mass.assemble(exact), dof_of
     return K, dof_of
+
+
+def first_frequencies(vertices, tets, C, density, fixed, order=1, edge_nodes=None, count=3):
+    """The ``count`` lowest angular frequencies (rad/s) of free vibration about the rest shape with
+    the ``fixed`` nodes held: the generalized eigenproblem K phi = omega^2 M phi with the
+    consistent mass matrix (shift-invert about 0). Arguments as in static_displacement.
+    Returns (omega (count,), modes (count, N, 3)): each mode's nodal displacement at the project's
+    vertices (0 where not a node), mass-normalized (phi^T M phi = 1)."""
+    from scipy.sparse.linalg import eigsh
+    K, M, dof_of = _assemble(vertices, tets, C, order, edge_nodes, density=density)
+    used = dof_of[:, 0] >= 0
+    held = np.zeros(K.shape[0], dtype=bool)
+    held[dof_of[used & np.asarray(fixed, dtype=bool)].reshape(-1)] = True
+    free = np.flatnonzero(~held)
+    eigenvalues, vectors = eigsh(K[free][:, free].tocsc(), k=count, M=M[free][:, free].tocsc(), sigma=0.0,
+                                 which="LM")
+    order = np.argsort(eigenvalues)
+    dofs = np.zeros((K.shape[0], count))
+    dofs[free] = vectors[:, order]
+    modes = np.zeros((count, len(dof_of), 3))
+    modes[:, used] = np.moveaxis(dofs[dof_of[used]], -1, 0)
+    return np.sqrt(eigenvalues[order]), modes
 
 
 def static_displacement(vertices, tets, C, nodal_load, fixed, order=1, edge_nodes=None, prescribed=None):

@@ -1,0 +1,123 @@
+"""What every benchmark script shares: the log, Taichi synchronisation, a compiled and reset
+Run, a fresh Taichi runtime per run, quartiles, timing, machine and commit information, JSON."""
+import datetime
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+if HERE not in sys.path:
+    sys.path.insert(0, HERE)
+from cases import ROOT, SCENES_DIR  # noqa: E402  (puts the repository root on sys.path)
+
+T0 = time.perf_counter()
+
+
+def log(*parts):
+    print(f"[{time.perf_counter() - T0:7.1f} s]", *parts, file=sys.stderr, flush=True)
+
+
+def quiet(*_):
+    pass
+
+
+# ---------------------------------------------------------------- Taichi
+def fresh_taichi(arch="cpu", precision="f32"):
+    """A new Taichi runtime: every field and compiled kernel of the last one is dropped.
+
+    Why: the offline cache keys a kernel by the fields it touches, and fields are numbered in
+    the order a runtime allocates them. A second Run in one runtime numbers its fields after the
+    first one's, misses the cache and compiles every kernel again (35-50 s each here); in a fresh
+    runtime its fields get the numbers an earlier process gave them, and its kernels load from
+    the cache in about 3 s. So each run of a sequential benchmark starts with this."""
+    import taichi as ti
+
+    from sim.backend import init_taichi
+    ti.reset()
+    return init_taichi(arch, precision)
+
+
+def sync():
+    import taichi as ti
+    ti.sync()
+
+
+def make_run(scene):
+    """A Run, compiled and reset: a few warm-up steps (and the switching kernels) are run
+    and thrown away so that no timed frame includes JIT compilation."""
+    from sim.runner import Run
+    run = Run(scene, SCENES_DIR, log=quiet)
+    for _ in range(2 * scene.levels.switch_interval):
+        run.step(run.current_dt())
+    if run.adaptive:  # compile the switch kernels even when no switch happened yet,
+        run.sim.switcher.compile(run.sim.switching)
+        run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
+        run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
+    run.sim.stats()
+    run.probe_displacements()
+    run.reset()   # clears the warm-up's strains too, so the first switch pass sees none
+    sync()
+    return run
+
+
+def quartiles(values):
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
+        return dict(median=float("nan"), q1=float("nan"), q3=float("nan"))
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return dict(median=float(med), q1=float(q1), q3=float(q3))
+
+
+def time_call(fn, repeat):
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    sync()
+    return (time.perf_counter() - t0) / repeat
+
+
+def machine_info(backend):
+    info = dict(date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+                platform=platform.platform(), processor=platform.processor() or platform.machine(),
+                python=platform.python_version(), cpu_count=os.cpu_count(), numpy=np.__version__, **backend)
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    info["cpu_model"] = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    if hasattr(os, "getloadavg"):
+        info["load_average_start"] = list(os.getloadavg())
+    return info
+
+
+def git_commit(own_files=()):
+    """HEAD and the files changed against it, leaving out ``own_files`` (path prefixes: the
+    benchmark's outputs, which a run rewrites)."""
+    git = lambda *a: subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout  # noqa: E731
+    changed = [line[3:] for line in git("status", "--porcelain").splitlines()
+               if not any(line[3:].startswith(p) for p in own_files)]
+    return dict(commit=git("rev-parse", "HEAD").strip(), changed_files=changed)
+
+
+def to_jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    return value
