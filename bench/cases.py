@@ -24,8 +24,8 @@ GRAVITY = 9.81
 
 
 def base_scene():
-    """The cantilever with linear elements: bench/run.py measures the paper's method as
-    results.md reports it (quadratic elements: bench/elements.py)."""
+    """The cantilever with linear elements, the paper's method as bench/paper.py measures it;
+    bench/run.py and bench/elements.py set the element order of each run themselves."""
     from sim.loading import load_scene
     scene = load_scene(CANTILEVER)
     return dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, element="linear"))

@@ -113,9 +113,9 @@ def to_jsonable(value):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [to_jsonable(v) for v in value]
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
+    if isinstance(value, np.generic):   # numpy scalars: bool_, integers, floats
+        return to_jsonable(value.item())
+    if isinstance(value, float):
         v = float(value)
         return v if math.isfinite(v) else None
     if isinstance(value, np.ndarray):

@@ -10,7 +10,7 @@ force within 1 %). A quarter makes uniform quadratic level 3 affordable, and wit
 
 Measured per run: the sphere's force during the hold at full depth (t in HOLD_WINDOW, the mean of
 the frames' mean forces, times 4 for the whole block), and the wall time of the stepping per
-simulated second, from the first frame to the end of the window (compilation excluded: bench/run.py
+simulated second, from the first frame to the end of the window (compilation excluded: bench/common.py
 make_run warms every kernel up first). The press is slow (0.8 s against the block's first period
 of about 0.03 s) and damped, so the force in the hold is the quasi-static one.
 

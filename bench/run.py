@@ -57,10 +57,10 @@ FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
             static_levels=dict(small_coarse_base=4, small=3),
             # a uniform linear level too costly to run whole: a short window is timed and scaled
             scaled_linear=dict(small=3), scaled_steps=300,
-            frequency=dict(setting="small", levels=(0, 1, 2), periods=3.0, modal_levels=(0, 1, 2)),
+            frequency=dict(setting="small", levels=(0, 1), periods=3.0, modal_levels=(0, 1, 2)),
             overhead_blocks=9, overhead_steps=2000,
-            real_time_frames=30, real_time_wall_s=6.0, real_time_scenes="all",
-            worst_case=dict(setting="large", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0, periods=1.0))
+            real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
+            worst_case=dict(setting="large", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0, periods=0.5))
 QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10,
              settings=("small_coarse_base",), recovery_tols=(0.1,), max_levels=(1,),
              static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
@@ -317,8 +317,9 @@ def step_overhead(cfg):
 def real_time(cfg):
     """Simulated seconds per wall second of each shipped scene's default run, headless: with the
     null renderer, and writing a PNG per frame with the renderer `--headless` picks. The first
-    ``real_time_frames`` frames, or fewer when they take over ``real_time_wall_s``; set-up and
-    the first rendered frame (compilation) are not timed."""
+    ``real_time_frames`` frames, or fewer when they take over ``real_time_wall_s`` with the null
+    renderer (the same frames again with images); set-up and the first rendered frame
+    (compilation) are not timed."""
     from sim.loading import load_scene, scene_files
     from sim.output import surface_frame
     from sim.render import FrameWriter, make_viewer
@@ -328,18 +329,21 @@ def real_time(cfg):
     for path in paths:
         name = os.path.basename(path)
         scene = load_scene(path)
-        for with_images in (False, True):
-            common.fresh_taichi()
-            run = common.make_run(scene)
+        common.fresh_taichi()
+        run = common.make_run(scene)
+        frame_limit = min(cfg["real_time_frames"], scene.simulation.frames)
+        null[name] = frames_timed[name] = None
+        for with_images in (False, True):   # the same first frames twice, from the start
+            run.reset()
             viewer, writer = None, None
             if with_images:
                 viewer = make_viewer(renderer or "auto", scene.render, ground_height=scene.simulation.ground_height)
                 renderer = viewer.name
                 writer = FrameWriter(tempfile.mkdtemp(prefix="bench-frames-"), video=False,
                                      fps=round(1 / scene.simulation.frame_time))
-                writer.write(viewer.render(surface_frame(run, scene.render.color_by)))
+                writer.write(viewer.render(surface_frame(run, scene.render.color_by)))   # compiles
             wall, frames = 0.0, 0
-            while frames < min(cfg["real_time_frames"], scene.simulation.frames) and wall < cfg["real_time_wall_s"]:
+            while frames < (frames_timed[name] or frame_limit) and (with_images or wall < cfg["real_time_wall_s"]):
                 common.sync()
                 began = time.perf_counter()
                 run.advance_frame()
@@ -353,8 +357,7 @@ def real_time(cfg):
                 viewer.close()
                 images[name] = run.time / wall
             else:
-                null[name] = run.time / wall
-                frames_timed[name] = frames
+                null[name], frames_timed[name] = run.time / wall, frames
         log(f"real time {name}: {null[name]:.4f} (null renderer), {images[name]:.4f} ({renderer}, PNG) simulated s "
             f"per wall s over {frames_timed[name]} frames")
     return dict(real_time_factor=null, real_time_factor_images=images, frames=frames_timed, renderer=renderer)
@@ -614,11 +617,13 @@ def plot(result, path):
 def write_outputs(result, out_dir):
     """results.json (written whole to a temporary name first), results.md, results.png."""
     path = os.path.join(out_dir, "results.json")
+    text = json.dumps(common.to_jsonable(result), indent=1)   # fails before any file is touched
     with open(path + ".tmp", "w") as handle:
-        json.dump(common.to_jsonable(result), handle, indent=1)
+        handle.write(text)
     os.replace(path + ".tmp", path)
     write_markdown(result, os.path.join(out_dir, "results.md"))
-    plot(result, os.path.join(out_dir, "results.png"))
+    if result["settings"]:
+        plot(result, os.path.join(out_dir, "results.png"))
 
 
 SECTIONS = ("accuracy", "frequency", "overhead", "real_time", "worst_case")
@@ -646,20 +651,29 @@ def main(argv=None):
     command = "python bench/run.py" + "".join(f" {a}" for a in (sys.argv[1:] if argv is None else argv))
     result = dict(config=cfg, machine=common.machine_info(backend),
                   commit=common.git_commit(own_files=("bench/results.",)), command=command, settings={})
+
+    def save(section):
+        """The outputs so far, after every section: a failure later loses nothing measured."""
+        result["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+        result["wall_s"] = time.perf_counter() - common.T0
+        result["sections_done"] = result.get("sections_done", []) + [section]
+        write_outputs(summarize(result), out_dir)
     if "overhead" in sections:
         result["fixed_costs"] = step_overhead(cfg)
+        save("overhead")
     if "accuracy" in sections:
         for setting in cfg["settings"]:
             result["settings"][setting] = measure(setting, cfg)
+            save(f"accuracy {setting}")
     if "frequency" in sections:
         result["frequency"] = frequency(cfg)
+        save("frequency")
     if "worst_case" in sections:
         result["worst_case"] = worst_case(cfg)
+        save("worst_case")
     if "real_time" in sections:
         result["real_time"] = real_time(cfg)
-    result["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-    result["wall_s"] = time.perf_counter() - common.T0
-    write_outputs(summarize(result), out_dir)
+        save("real_time")
     log(f"wrote {out_dir}/results.json, .md, .png in {result['wall_s']:.0f} s")
     return 0
 

@@ -7,7 +7,7 @@ import pytest
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from sim.materials import isotropic_stiffness, rotate_stiffness, rotation_matrix
-from tests.fem_reference import EDGES, nodal_forces, static_displacement
+from tests.fem_reference import EDGES, first_frequencies, nodal_forces, static_displacement
 
 RNG_SEED = 7
 
@@ -162,3 +162,20 @@ def test_cantilever_matches_design_table(across):
         assert ratios[order] == pytest.approx(DESIGN_TABLE[across, order], rel=0.01)
     print(f"\n{across} cubes across: tip / converged P1 {ratios[1]:.4f}, P2 {ratios[2]:.4f}")
     assert ratios[2] > 1.2 * ratios[1]  # P1 locks in bending
+
+
+def test_free_vibration_of_a_bar_has_its_axial_frequency():
+    """With nu = 0 and one end held, a bar's axial modes are those of a 1D rod: omega =
+    (2n - 1) pi c / (2 L), c = sqrt(E / rho). The first is picked out of the bending and torsion
+    modes below it by its motion along the bar; P2 with 10 elements along gets it within 1e-3."""
+    E, rho, L = 1e6, 1000.0, 1.0
+    X, tets, edge_nodes = p2_box((10, 1, 1), (L, 0.1, 0.1))
+    fixed = X[:, 0] <= 1e-9
+    omega, modes = first_frequencies(X, tets, isotropic_stiffness(E, 0.0), rho, fixed, 2, edge_nodes, count=8)
+    along = (modes[:, :, 0] ** 2).sum(axis=1) / (modes ** 2).sum(axis=(1, 2))
+    axial = np.argmax(along)
+    assert along[axial] > 0.99
+    assert abs(omega[axial] / (np.pi * np.sqrt(E / rho) / (2 * L)) - 1.0) < 1e-3
+    # below it: the two first bending modes (Euler-Bernoulli 3.21 rad/s for this section), and more
+    eb = 1.8751 ** 2 * np.sqrt(E * 0.1 ** 2 / 12 / (rho * L ** 4))
+    assert abs(omega[0] / eb - 1.0) < 0.02 and axial >= 2
