@@ -60,14 +60,14 @@ FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
             frequency=dict(setting="small", levels=(0, 1), periods=3.0, modal_levels=(0, 1, 2)),
             overhead_blocks=9, overhead_steps=2000,
             real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
-            worst_case=dict(setting="large", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0, periods=0.5))
+            worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5))
 QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10,
              settings=("small_coarse_base",), recovery_tols=(0.1,), max_levels=(1,),
              static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
              frequency=dict(setting="small_coarse_base", levels=(0,), periods=1.0, modal_levels=(0, 1)),
              overhead_blocks=2, overhead_steps=100,
              real_time_frames=2, real_time_wall_s=5.0, real_time_scenes=("cantilever.py",),
-             worst_case=dict(setting="small_coarse_base", recovery_tol=0.02, coarsen_tol=0.5, hysteresis=1.0,
+             worst_case=dict(setting="small_coarse_base", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0,
                              periods=0.1))
 log = common.log
 
@@ -364,10 +364,13 @@ def real_time(cfg):
 
 
 def worst_case(cfg):
-    """Everything at the finest level, under a load that keeps the switching passes busy: the
-    soft beam swinging under gravity with a tight recovery_tol (almost everything refined) and
-    coarsening allowed (coarsen_tol, hysteresis 1), so tets coarsen and refine again as the
-    stress moves. Cost per step against the uniform finest run; how many passes switched."""
+    """Everything at the finest level, switching: the soft beam swinging under gravity from the
+    finest level, with a recovery_tol tight enough to keep it there and coarsening allowed where
+    children agree within coarsen_tol (hysteresis 1), so a few tets coarsen and refine again as
+    the stress moves, rebuilds included. (Looser tolerances switch in more passes but leave much
+    of the body coarse, which is no worst case: coarsen_tol 0.5 switched in 55 % of the intervals
+    with half the tets coarse.) Cost per step against the uniform finest run, and how many
+    switching intervals refined or coarsened something."""
     w = cfg["worst_case"]
     count = cfg["count"]
     finest = count - 1
