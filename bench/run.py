@@ -1,7 +1,7 @@
 """The benchmark (`make bench`; DESIGN.md 8, issue 16): what each tip accuracy costs, adaptive
 against uniform runs of both element orders, every tip measured against a converged reference.
 
-    python bench/run.py           full run (about 15 min on 2 idle cores), writes bench/results.{json,md,png}
+    python bench/run.py           full run (about 20 min on 2 idle cores), writes bench/results.{json,md,png}
     python bench/run.py --quick   tiny sizes and windows (tests/test_bench.py checks its JSON), to a temporary folder
     python bench/run.py --report  tables and plot again from bench/results.json
     python bench/run.py --out DIR write the outputs there
@@ -48,6 +48,9 @@ import elements  # noqa: E402  (static_tips, richardson)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
                   "large": ("large", (8, 2, 2))}
 TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
+# Repeated runs of one configuration on this shared machine differ by up to 20-30 % in cost (each
+# timing is taken once, the runs one after another): a ratio this close to a goal decides nothing.
+NOISE = 0.2
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
             settings=("small_coarse_base", "small", "large"),
@@ -119,6 +122,7 @@ def simulate(scene, window, samples, count):
     common.fresh_taichi()
     run = common.make_run(scene)
     sim = run.sim
+    rebuilds_at_start = sim.rebuild_count   # those of the set-up and warm-up
     tips, counts, times, tip_series = [], [], [], []
     wall = 0.0
     for k in range(1, samples + 1):
@@ -136,7 +140,7 @@ def simulate(scene, window, samples, count):
     counts = np.array(counts, dtype=float)
     return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=run.time, steps=run.step_count,
                 wall_per_simulated_s=wall / run.time, switch_share=sim.switch_seconds / wall,
-                rebuilds=int(sim.rebuild_count), mean_active_per_level=counts.mean(axis=0).tolist(),
+                rebuilds=int(sim.rebuild_count - rebuilds_at_start), mean_active_per_level=counts.mean(axis=0).tolist(),
                 mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
                 series=dict(t=times, tip_m=tip_series))
 
@@ -164,7 +168,11 @@ def scaled_linear(setting, level, cfg):
                 note=f"{steps} steps timed and scaled to a simulated second; tip error of the static solution")
 
 
-def measure(setting, cfg, large_reference=None):
+def monotone(q):
+    return len(q) >= 3 and (q[1] - q[0]) * (q[2] - q[1]) > 0 and (q[-1] - q[-2]) * (q[-2] - q[-3]) > 0
+
+
+def measure(setting, cfg):
     """One setting's runs and reference. The small settings' reference is the converged static
     tip; "large"'s is Richardson over its own settled uniform quadratic runs."""
     material, cells = SETTINGS_BENCH[setting]
@@ -185,18 +193,18 @@ def measure(setting, cfg, large_reference=None):
                period1_beam_theory_s=theory["period1"], runs=rows)
     if material == "small":
         static = [r["tip_m"] for r in elements.static_tips("quadratic", cfg["static_levels"][setting], cells)]
-        reference, rate = elements.richardson(static) if len(static) >= 3 else elements.richardson(
-            [static[0]] + static, 2.0)
+        # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
+        reference, rate = elements.richardson(static, None if monotone(static) else 2.0)
+        out["rate_observed"] = monotone(static)
         pairs = [elements.richardson(static[:L + 1], 2.0)[0] for L in range(1, len(static))]
         out.update(reference_kind="converged static tip: Richardson over uniform quadratic static solutions "
                                   f"L0-L{len(static) - 1}", static_quadratic_tips_m=static,
                    reference_spread=max(abs(p / reference - 1.0) for p in pairs))
     else:
         dynamic = [rows[f"uniform quadratic L{L}"]["tip_m"] for L in range(count)]
-        monotone = len(dynamic) >= 3 and (dynamic[1] - dynamic[0]) * (dynamic[2] - dynamic[1]) > 0
-        # not converging monotonically (no observed rate): the clamped edges' cap, 2
-        reference, rate = elements.richardson(dynamic if len(dynamic) >= 3 else [dynamic[0]] + dynamic,
-                                              None if monotone else 2.0)
+        # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
+        reference, rate = elements.richardson(dynamic, None if monotone(dynamic) else 2.0)
+        out["rate_observed"] = monotone(dynamic)
         pairs = [elements.richardson(dynamic[:L + 1], 2.0)[0] for L in range(1, len(dynamic))]
         out.update(reference_kind=f"Richardson over this setting's settled uniform quadratic runs L0-L{count - 1}",
                    dynamic_quadratic_tips_m=dynamic,
@@ -385,6 +393,7 @@ def worst_case(cfg):
         common.fresh_taichi()
         run = common.make_run(scene)
         sim = run.sim
+        rebuilds_at_start = sim.rebuild_count   # those of the set-up and warm-up
         interval = scene.levels.switch_interval
         passes = switched = 0
         wall = 0.0
@@ -398,7 +407,8 @@ def worst_case(cfg):
             switched += switches.refined + switches.coarsened > 0
         counts = sim.active.level_active_count.to_numpy()[:count]
         out[name] = dict(steps=run.step_count, ms_per_step=1e3 * wall / run.step_count,
-                         passes=passes, passes_that_switched=int(switched), rebuilds=int(sim.rebuild_count),
+                         passes=passes, passes_that_switched=int(switched),
+                         rebuilds=int(sim.rebuild_count - rebuilds_at_start),
                          switch_share=sim.switch_seconds / wall, final_active_per_level=counts.tolist())
         log(f"worst case {name}: {out[name]['ms_per_step']:.3f} ms/step, {switched} of {passes} intervals switched")
     adaptive, uniform = out["adaptive quadratic, switching"], out["uniform quadratic finest"]
@@ -430,6 +440,8 @@ def equal_accuracy(settings):
                        speedup_vs_uniform_quadratic=cost["uniform quadratic"] / ad
                        if ad and cost["uniform quadratic"] else None,
                        speedup_vs_best_uniform=min(uniform) / ad if ad and uniform else None)
+            if best["adaptive"]:   # an adaptive run that stays at level 0 is uniform L0 with passes
+                row["best_adaptive_never_refined"] = not any(rows[best["adaptive"]]["mean_active_per_level"][1:])
             if ad and cost["uniform linear"] is None:
                 # no linear level run reaches it: the finest one run is cheaper than what would
                 linear = [r["wall_per_simulated_s"] for n, r in rows.items() if family(n) == "uniform linear"]
@@ -443,13 +455,24 @@ def goals(result):
     rows = {(r["setting"], r["target_error"]): r for r in result["summary"]["equal_accuracy"]}
 
     def ratio(setting, target, key):
-        r = rows.get((setting, target))
-        return None if r is None else (r.get(key) or r.get(key + "_lower_bound"))
+        """(value, is a lower bound, the best adaptive run never refined) of a row's ratio."""
+        r = rows.get((setting, target)) or {}
+        if r.get(key) is not None:
+            return r[key], False, r.get("best_adaptive_never_refined")
+        return r.get(key + "_lower_bound"), True, r.get("best_adaptive_never_refined")
     out = []
 
-    def goal(text, value, at_least=None, at_most=None):
+    def goal(text, measured, at_least=None, at_most=None, noisy=True):
+        """met: None when not measured, or when only a lower bound exists and it falls short;
+        within_noise: the figure lies within NOISE of the threshold, so one run cannot decide it."""
+        value, bound, never_refined = measured if isinstance(measured, tuple) else (measured, False, None)
+        threshold = at_least if at_least is not None else at_most
         met = None if value is None else (value >= at_least if at_least is not None else value <= at_most)
-        out.append(dict(goal=text, measured=value, met=met))
+        if bound and not met:
+            met = None
+        out.append(dict(goal=text, measured=value, met=met, lower_bound=bound,
+                        within_noise=bool(noisy and value is not None and abs(value / threshold - 1.0) < NOISE),
+                        adaptive_never_refined=never_refined))
     goal("small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run",
          ratio("small", 0.02, "speedup_vs_linear"), at_least=30.0)
     goal("small, 2 %: adaptive no slower than the cheapest uniform quadratic run",
@@ -463,7 +486,7 @@ def goals(result):
     rt = result["summary"].get("real_time_factor", {}).get("cantilever.py")
     goal("the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
     so = result["summary"].get("step_overhead_ms")
-    goal("step overhead at most 0.03 ms", so, at_most=0.03)
+    goal("step overhead at most 0.03 ms", so, at_most=0.03, noisy=False)
     return out
 
 
@@ -472,6 +495,7 @@ def summarize(result):
     result["summary"] = dict(commit=result["commit"]["commit"], command=result["command"],
                              equal_accuracy=equal_accuracy(result["settings"]),
                              step_overhead_ms=fixed.get("step_overhead_ms"),
+                             step_overhead_ms_parallel=fixed.get("step_overhead_ms_parallel"),
                              real_time_factor=rt.get("real_time_factor", {}),
                              real_time_factor_images=rt.get("real_time_factor_images", {}),
                              worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"))
@@ -498,10 +522,15 @@ def write_markdown(result, path):
              "Tip error: the settled tip (mean over the last fifth of the window, damped near critically) against "
              "the setting's converged reference. Cost: wall time per simulated second, switching passes included, "
              "every run in this one process, one after another.", "", "## Goals (issue 16)", "",
+             f"`within noise`: the figure is within {100 * NOISE:.0f} % of the goal, which one run cannot decide; "
+             "`never refined`: the cheapest adaptive run stayed at level 0 (uniform L0 plus switching passes).", "",
              "| goal | measured | met |", "|---|---|---|"]
     for g in result["summary"]["goals"]:
-        value = "-" if g["measured"] is None else f"{g['measured']:.3g}"
-        lines.append(f"| {g['goal']} | {value} | {'-' if g['met'] is None else ('yes' if g['met'] else 'no')} |")
+        value = "-" if g["measured"] is None else f"{'> ' if g.get('lower_bound') else ''}{g['measured']:.3g}"
+        met = "-" if g["met"] is None else ("yes" if g["met"] else "no")
+        notes = [n for n, on in (("within noise", g.get("within_noise")),
+                                 ("the adaptive run never refined", g.get("adaptive_never_refined"))) if on]
+        lines.append(f"| {g['goal']} | {value} | {met}{' (' + '; '.join(notes) + ')' if notes else ''} |")
     lines += ["", "## Equal accuracy", "", "Cheapest run of each family within the target; speed-ups are ratios of "
               "wall time per simulated second (`>` a lower bound: no uniform linear level run reaches the target, "
               "and the finest one run costs that much).", "",
@@ -510,16 +539,18 @@ def write_markdown(result, path):
     for r in result["summary"]["equal_accuracy"]:
         vs_linear = ratio_text(r["speedup_vs_linear"]) if r["speedup_vs_linear"] is not None else (
             f"> {r['speedup_vs_linear_lower_bound']:.1f}x" if r.get("speedup_vs_linear_lower_bound") else "-")
+        adaptive = (r["best_adaptive"] or "-") + (" (never refined)" if r.get("best_adaptive_never_refined") else "")
         lines.append(f"| {r['setting']} | {100 * r['target_error']:g} % | {r['best_uniform_linear'] or '-'} | "
-                     f"{r['best_uniform_quadratic'] or '-'} | {r['best_adaptive'] or '-'} | {vs_linear} | "
+                     f"{r['best_uniform_quadratic'] or '-'} | {adaptive} | {vs_linear} | "
                      f"{ratio_text(r['speedup_vs_uniform_quadratic'])} | {ratio_text(r['speedup_vs_best_uniform'])} |")
     lines.append("")
     for setting, res in result["settings"].items():
         levels = ", ".join(f"L{k}" for k in range(result["config"]["count"]))
         lines += [f"## {setting}: E = {res['E']:g} Pa, {res['cells'][1]} cube(s) across the height at level 0", "",
-                  f"Reference tip {res['reference_tip_m'] * 1e3:.4f} mm: {res['reference_kind']}, observed rate "
-                  f"{res['richardson_rate']:.2f}, spread of the pairwise extrapolations at rate 2 "
-                  f"{100 * res['reference_spread']:.2f} %; window {res['window_s']:.3f} s simulated (two bending "
+                  f"Reference tip {res['reference_tip_m'] * 1e3:.4f} mm: {res['reference_kind']}, rate "
+                  f"{res['richardson_rate']:.2f}{'' if res.get('rate_observed', True) else ' (assumed)'}, spread of "
+                  f"the pairwise extrapolations at rate 2 {100 * res['reference_spread']:.2f} %; window "
+                  f"{res['window_s']:.3f} s simulated ({res['window_s'] / res['period1_beam_theory_s']:.2g} bending "
                   "periods of beam theory).", "",
                   f"| run | tip error | wall s / simulated s | mean active ({levels}) | switching share |",
                   "|---|---|---|---|---|"]

@@ -106,3 +106,50 @@ def test_the_frequency_fit_lands_near_the_modal_value(quick):
     for name, r in fr["runs"].items():
         assert abs(r["error"]) < 0.05, name
         assert r["fit_rms_rel"] < 0.05, name
+
+
+def bench_module():
+    """bench/run.py as a module (its name, run, is too common to import as is)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("bench_run", os.path.join(ROOT, "bench", "run.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def made_up_setting(errors_and_costs):
+    """A setting's runs from {name: (tip error, wall s per simulated s, mean active per level)}."""
+    return dict(runs={name: dict(tip_error=e, wall_per_simulated_s=c, mean_active_per_level=a)
+                      for name, (e, c, a) in errors_and_costs.items()})
+
+
+def test_equal_accuracy_and_goals_on_made_up_runs():
+    """The summary's logic on runs whose answer is known: the cheapest run within each target,
+    the ratios, the lower bound when no linear level gets there, and goals that stay undecided
+    on a bound that falls short."""
+    bench = bench_module()
+    settings = {"small": made_up_setting({
+        "uniform linear L0": (-0.40, 0.1, [10, 0]), "uniform linear L1": (-0.08, 2.0, [0, 80]),
+        "uniform quadratic L0": (-0.03, 1.0, [10, 0]), "uniform quadratic L1": (-0.004, 10.0, [0, 80]),
+        "adaptive quadratic, condition alone": (-0.03, 1.2, [10, 0]),
+        "adaptive quadratic rt=0.1": (-0.009, 2.5, [5, 20])})}
+    rows = {r["target_error"]: r for r in bench.equal_accuracy(settings)}
+    assert (rows[0.1]["best_uniform_linear"], rows[0.1]["best_uniform_quadratic"], rows[0.1]["best_adaptive"]) == (
+        "uniform linear L1", "uniform quadratic L0", "adaptive quadratic, condition alone")
+    assert rows[0.1]["best_adaptive_never_refined"] is True
+    assert math.isclose(rows[0.1]["speedup_vs_linear"], 2.0 / 1.2)
+    assert math.isclose(rows[0.1]["speedup_vs_best_uniform"], 1.0 / 1.2)
+    assert rows[0.05]["best_uniform_linear"] is None and rows[0.05]["speedup_vs_linear"] is None
+    assert math.isclose(rows[0.05]["speedup_vs_linear_lower_bound"], 2.0 / 1.2)
+    assert rows[0.01]["best_adaptive"] == "adaptive quadratic rt=0.1"
+    assert rows[0.01]["best_adaptive_never_refined"] is False
+    assert math.isclose(rows[0.01]["speedup_vs_uniform_quadratic"], 10.0 / 2.5)
+    assert rows[0.01]["best_uniform_linear"] is None
+    result = dict(summary=dict(equal_accuracy=list(rows.values()), step_overhead_ms=0.01,
+                               real_time_factor={"cantilever.py": 0.5}))
+    by_text = {g["goal"]: g for g in bench.goals(result)}
+    linear = by_text["small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run"]
+    assert linear["lower_bound"] and linear["met"] is None, "a bound of 1.7x neither meets nor misses 30x"
+    assert by_text["step overhead at most 0.03 ms"]["met"] is True
+    assert by_text["the default cantilever at real time or faster (null renderer)"]["met"] is False
+    assert by_text["large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order"]["met"] is None

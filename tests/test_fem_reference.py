@@ -176,6 +176,7 @@ def test_free_vibration_of_a_bar_has_its_axial_frequency():
     axial = np.argmax(along)
     assert along[axial] > 0.99
     assert abs(omega[axial] / (np.pi * np.sqrt(E / rho) / (2 * L)) - 1.0) < 1e-3
-    # below it: the two first bending modes (Euler-Bernoulli 3.21 rad/s for this section), and more
+    # the lowest: bending, Euler-Bernoulli 3.21 rad/s for this section
     eb = 1.8751 ** 2 * np.sqrt(E * 0.1 ** 2 / 12 / (rho * L ** 4))
-    assert abs(omega[0] / eb - 1.0) < 0.02 and axial >= 2
+    assert abs(omega[0] / eb - 1.0) < 0.02
+    assert axial == 5, "two bending pairs (3.2 and 20 rad/s) and torsion (about 32 rad/s) lie below it"
