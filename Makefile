@@ -3,6 +3,12 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
+# Taichi's offline kernel cache keeps 100 MB by default and then drops the least recently used
+# quarter: the suite, the fuzzer and the benchmark compile more than that (one set of kernels per
+# field layout), so each evicted the others' and the next suite compiled cold (48 min instead of
+# 12 here). Every ti.init of these targets, subprocesses included, reads this (not part of the
+# kernels' cache keys: a cached kernel still loads after changing it).
+export TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES ?= 2147483648
 
 .PHONY: demo test fuzz bench bench-paper info clean
 

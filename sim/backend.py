@@ -1,5 +1,11 @@
 """Starting Taichi: the one ``ti.init`` of the command line, the benchmark and the tools."""
+import os
 import sys
+
+# Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently used
+# quarter (Taichi's default is 100 MB, less than a few scenes' layouts need; the Makefile sets the
+# same through TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES for every ti.init of the tests).
+OFFLINE_CACHE_BYTES = int(os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", 2 ** 31))
 
 
 def init_taichi(arch="cpu", precision="f32", deterministic=False):
@@ -26,12 +32,14 @@ def init_taichi(arch="cpu", precision="f32", deterministic=False):
         note("--deterministic runs on one cpu thread")
         arch = "cpu"
     try:
-        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
+        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **threads)
         if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
             note(f"backend {arch} is not available here; running on cpu")
     except Exception as error:  # a missing driver shows up in many forms
         note(f"backend {arch} failed ({error}); running on cpu")
-        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN, **threads)
+        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN,
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **threads)
     actual = ti.lang.impl.current_cfg().arch
     return dict(requested=requested, backend=str(actual).split(".")[-1], precision=precision,
                 note="; ".join(notes) or None, taichi=".".join(str(v) for v in ti.__version__))
