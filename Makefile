@@ -8,7 +8,7 @@ STAMP := $(VENV)/.requirements-installed
 # field layout), so each evicted the others' and the next suite compiled cold (48 min instead of
 # 12 here). Every ti.init of these targets, subprocesses included, reads this (not part of the
 # kernels' cache keys: a cached kernel still loads after changing it).
-export TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES ?= 2147483648
+export TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES ?= 1073741824
 
 .PHONY: demo test fuzz bench bench-paper info clean
 

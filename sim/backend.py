@@ -5,7 +5,7 @@ import sys
 # Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently used
 # quarter (Taichi's default is 100 MB, less than a few scenes' layouts need; the Makefile sets the
 # same through TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES for every ti.init of the tests).
-OFFLINE_CACHE_BYTES = int(os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", 2 ** 31))
+OFFLINE_CACHE_BYTES = int(os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", 2 ** 30))   # an int32 in Taichi
 
 
 def init_taichi(arch="cpu", precision="f32", deterministic=False):

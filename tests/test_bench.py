@@ -61,7 +61,7 @@ def test_the_summary_block_has_every_key_the_issue_names(quick):
             assert r[key] is None or isinstance(r[key], str)
         for key in ("speedup_vs_linear", "speedup_vs_best_uniform"):
             assert r[key] is None or positive(r[key])
-    assert all(set(g) == {"goal", "measured", "met"} for g in s["goals"])
+    assert s["goals"] and all({"goal", "measured", "met", "lower_bound", "within_noise"} <= set(g) for g in s["goals"])
 
 
 def test_every_setting_has_each_family_measured_against_a_reference(quick):
