@@ -40,7 +40,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 if HERE not in sys.path:
     sys.path.insert(0, HERE)
-from cases import SCENES_DIR, SETTINGS, base_scene, beam_theory, variant  # noqa: E402  (puts ROOT on sys.path)
+from cases import SETTINGS, base_scene, beam_theory, variant  # noqa: E402  (puts ROOT on sys.path)
 import common  # noqa: E402
 import elements  # noqa: E402  (static_tips, richardson)
 
