@@ -58,11 +58,37 @@ def make_run(scene):
         run.sim.switcher.compile(run.sim.switching)
         run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
         run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
+        run.sim.advance_serial_switching(run.current_dt(), 0, 0, 1,   # no step: compiled only
+                                         *run.sim.switcher.mark_arguments(run.sim.switching))
     run.sim.stats()
     run.probe_displacements()
     run.reset()   # clears the warm-up's strains too, so the first switch pass sees none
     sync()
     return run
+
+
+_EMPTY_LAUNCH = []
+
+
+def switching_seconds(sim, repeat=50):
+    """Wall seconds a run spent switching: its passes run from the host (sim.switch_seconds), and
+    an estimate for those whose marks ran inside the serial steps' launch (sim.passes_in_launch,
+    which no clock can split from the steps): their number times the marks' cost on the run's
+    final active set, timed in a launch of their own less an empty launch that returns as much."""
+    if not sim.passes_in_launch:
+        return sim.switch_seconds
+    import taichi as ti
+    if not _EMPTY_LAUNCH:
+        @ti.kernel
+        def empty() -> ti.types.vector(2, ti.i32):
+            return ti.Vector([0, 0])
+        empty()   # compiled here, not in the timing
+        _EMPTY_LAUNCH.append(empty)
+    arguments = sim.switcher.mark_arguments(sim.switching)
+    marks = time_call(lambda: sim.switcher.mark(True, *arguments), repeat)
+    launch = time_call(_EMPTY_LAUNCH[0], repeat)
+    sim.switcher.tet_switch.fill(0)   # the marks are thrown away
+    return sim.switch_seconds + sim.passes_in_launch * max(marks - launch, 0.0)
 
 
 def quartiles(values):

@@ -139,7 +139,7 @@ def simulate(scene, window, samples, count):
             tips.append(tip)
     counts = np.array(counts, dtype=float)
     return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=run.time, steps=run.step_count,
-                wall_per_simulated_s=wall / run.time, switch_share=sim.switch_seconds / wall,
+                wall_per_simulated_s=wall / run.time, switch_share=common.switching_seconds(sim) / wall,
                 rebuilds=int(sim.rebuild_count - rebuilds_at_start), mean_active_per_level=counts.mean(axis=0).tolist(),
                 mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
                 series=dict(t=times, tip_m=tip_series))
@@ -409,7 +409,7 @@ def worst_case(cfg):
         out[name] = dict(steps=run.step_count, ms_per_step=1e3 * wall / run.step_count,
                          passes=passes, passes_that_switched=int(switched),
                          rebuilds=int(sim.rebuild_count - rebuilds_at_start),
-                         switch_share=sim.switch_seconds / wall, final_active_per_level=counts.tolist())
+                         switch_share=common.switching_seconds(sim) / wall, final_active_per_level=counts.tolist())
         log(f"worst case {name}: {out[name]['ms_per_step']:.3f} ms/step, {switched} of {passes} intervals switched")
     adaptive, uniform = out["adaptive quadratic, switching"], out["uniform quadratic finest"]
     return dict(setting=w["setting"], window_s=window, runs=out,
@@ -487,7 +487,17 @@ def goals(result):
     goal("the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
     so = result["summary"].get("step_overhead_ms")
     goal("step overhead at most 0.03 ms", so, at_most=0.03, noisy=False)
+    share = result["summary"].get("max_switching_share")
+    goal("switching passes under 15 % of the time of every dynamic adaptive run (issue 15)",
+         share and share["share"], at_most=0.15)
     return out
+
+
+def max_switching_share(settings):
+    """The largest switching share among the adaptive runs of every setting, and whose it is."""
+    shares = [dict(setting=setting, run=name, share=r["switch_share"])
+              for setting, rows in settings.items() for name, r in rows["runs"].items() if family(name) == "adaptive"]
+    return max(shares, key=lambda s: s["share"]) if shares else None
 
 
 def summarize(result):
@@ -498,7 +508,8 @@ def summarize(result):
                              step_overhead_ms_parallel=fixed.get("step_overhead_ms_parallel"),
                              real_time_factor=rt.get("real_time_factor", {}),
                              real_time_factor_images=rt.get("real_time_factor_images", {}),
-                             worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"))
+                             worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"),
+                             max_switching_share=max_switching_share(result["settings"]))
     result["summary"]["goals"] = goals(result)
     return result
 
@@ -521,7 +532,9 @@ def write_markdown(result, path):
              f"`{result['command']}`; {result['wall_s']:.0f} s.", "",
              "Tip error: the settled tip (mean over the last fifth of the window, damped near critically) against "
              "the setting's converged reference. Cost: wall time per simulated second, switching passes included, "
-             "every run in this one process, one after another.", "", "## Goals (issue 16)", "",
+             "every run in this one process, one after another. Switching share: the passes' part of it; where a "
+             "small active set's marks run inside the serial steps' launch, their part is estimated "
+             "(bench/common.py switching_seconds).", "", "## Goals (issues 15 and 16)", "",
              f"`within noise`: the figure is within {100 * NOISE:.0f} % of the goal, which one run cannot decide; "
              "`never refined`: the cheapest adaptive run stayed at level 0 (uniform L0 plus switching passes).", "",
              "| goal | measured | met |", "|---|---|---|"]

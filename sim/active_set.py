@@ -1,7 +1,7 @@
 """The active set (DESIGN.md 6.1, 6.2): which tets are active, which vertices they use, which
 vertices hang, the compact lists a step loops over, and the lumped masses.
 
-Everything is rebuilt in kernels after a switch; a step then costs O(active).
+Everything is rebuilt in one kernel after a switch; a step then costs O(active).
 """
 from enum import IntEnum
 
@@ -46,9 +46,28 @@ class ActiveSet:
         self.level_active_count = ti.field(ti.i32, model.level_count)  # per tet level
         self.counts = ti.field(ti.i32, len(Count))
         self.rebuild_count = 0   # how many times the set was rebuilt (reset and switches)
+        # On the CPU the rebuild (and a switch's apply) runs on one thread: each of its loops handed
+        # to the thread pool cost 0.1-0.2 ms here, more than its work (the results are the same)
+        self.serial_rebuild = ti.lang.impl.current_cfg().arch == ti.cpu
 
     def rebuild(self):
-        """Active list, used/hanging vertices, vertex lists and lumped masses (DESIGN 6.1, 6.2)."""
+        """Active list, used/hanging vertices, vertex lists and lumped masses (DESIGN 6.1, 6.2), in
+        one launch; returns the counts (Count slots) as the kernel's value, with no field read."""
+        self.rebuild_count += 1
+        return self.rebuild_kernel()
+
+    @ti.kernel
+    def rebuild_kernel(self) -> ti.types.vector(len(Count), ti.i32):
+        if ti.static(self.serial_rebuild):   # see serial_rebuild
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                self.rebuild_stages()
+        else:
+            self.rebuild_stages()
+        return self.counts_vector()
+
+    @ti.func
+    def rebuild_stages(self):
         self._list_active_and_used()
         self._list_vertex_nodes()
         self._mark_covered()
@@ -56,21 +75,24 @@ class ActiveSet:
         self._hanging_endpoints()
         self._list_vertices()
         self._lump_masses()
-        self.gather_masses_kernel()
-        self.resolve_hanging_kernel()
-        self.rebuild_count += 1
+        self.gather_to_parent_edges(self.vertex_mass)
+        self.resolve_hanging()
+
+    @ti.func
+    def counts_vector(self):
+        return ti.Vector([self.counts[c] for c in ti.static(range(len(Count)))])
 
     # ------------------------------------------------------------ rebuild stages
-    @ti.kernel
+    @ti.func
     def _list_active_and_used(self):
         # Serial on purpose: the active list in index order makes every later sum
         # (forces, masses) run in the same order, so runs repeat bitwise.
         active = ti.static(self.state.tet_active)
-        for i in self.vertex_used:
+        for i in range(self.vertex_used.shape[0]):
             self.vertex_used[i] = 0
             self.vertex_hanging[i] = 0
             self.vertex_mass[i] = 0.0
-        for L in self.level_active_count:
+        for L in range(self.level_active_count.shape[0]):
             self.level_active_count[L] = 0
         self.counts[Count.ACTIVE] = 0
         self.counts[Count.FINEST_LEVEL] = 0
@@ -85,7 +107,7 @@ class ActiveSet:
                 for j in ti.static(range(self.element.node_count)):
                     self.vertex_used[self.element.tet_nodes[t][j]] = 1
 
-    @ti.kernel
+    @ti.func
     def _list_vertex_nodes(self):
         """For every vertex, the nodes of active tets that sit on it (a CSR list)."""
         nodes, per = ti.static(self.element.tet_nodes, self.element.node_count)
@@ -110,10 +132,10 @@ class ActiveSet:
             self.vertex_node_start[i + 1] = self.vertex_node_start[i]
         self.vertex_node_start[0] = 0
 
-    @ti.kernel
+    @ti.func
     def _mark_covered(self):
         active = ti.static(self.state.tet_active)
-        for t in self.tet_covered:
+        for t in range(self.tet_covered.shape[0]):
             covered = 0
             p = self.model.tet_parent[t]
             while p >= 0:
@@ -122,7 +144,7 @@ class ActiveSet:
                 p = self.model.tet_parent[p]
             self.tet_covered[t] = covered
 
-    @ti.kernel
+    @ti.func
     def _mark_hanging(self):
         # A used vertex is hanging when it lies on an active coarser tet without being one
         # of its nodes; then some covered tet (inside that coarser tet) has it as a node.
@@ -130,7 +152,7 @@ class ActiveSet:
         # (one level finer than the tet), and its corners of its own level unless its
         # parent is the active tet (they are that parent's edge nodes).
         model = self.model
-        for t in self.tet_covered:
+        for t in range(self.tet_covered.shape[0]):
             if self.tet_covered[t]:
                 own_level_corners_hang = 1
                 if ti.static(self.element.node_count == 10):
@@ -145,7 +167,7 @@ class ActiveSet:
                         if self.vertex_used[i]:
                             self.vertex_hanging[i] = 1
 
-    @ti.kernel
+    @ti.func
     def _hanging_endpoints(self):
         # Linear: the endpoints of a hanging vertex's parent edge must be known too; an
         # endpoint that no active tet uses lies on the same coarse face, so it hangs as well.
@@ -160,11 +182,11 @@ class ActiveSet:
                         if not self.vertex_used[e]:
                             self.vertex_hanging[e] = 1
 
-    @ti.kernel
+    @ti.func
     def _list_vertices(self):
         self.counts[Count.NEEDED] = 0
         self.counts[Count.FREE] = 0
-        for L in self.hanging_count:
+        for L in range(self.hanging_count.shape[0]):
             self.hanging_count[L] = 0
         ti.loop_config(serialize=True)  # lists in index order: the hanging gathers then repeat bitwise
         for i in range(self.vertex_used.shape[0]):
@@ -179,7 +201,7 @@ class ActiveSet:
                 k = ti.atomic_add(self.counts[Count.FREE], 1)
                 self.free_list[k] = i
 
-    @ti.kernel
+    @ti.func
     def _lump_masses(self):
         """Lumped mass: each active tet's rho V shared among its nodes by the element's fractions."""
         per = ti.static(self.element.node_count)
@@ -270,10 +292,6 @@ class ActiveSet:
                 q[a] += 0.5 * q[i]
                 q[b] += 0.5 * q[i]
                 q[i] *= 0.0
-
-    @ti.kernel
-    def gather_masses_kernel(self):
-        self.gather_to_parent_edges(self.vertex_mass)
 
     @ti.kernel
     def gather_to_masters_kernel(self, q: ti.template()):

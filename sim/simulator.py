@@ -27,7 +27,7 @@ from sim.model import Model
 from sim.prescribed import Prescribed
 from sim.pressure import PressureForces
 from sim.state import State
-from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult
+from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult, Tally
 from sim.timestep import equal_steps
 
 # Active tets up to which a CPU run takes its steps serially, several per launch: below it a
@@ -142,6 +142,8 @@ class Simulator:
         self.step_count = 0
         self.finest_active_level = 0
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
+        self.passes_in_launch = 0   # passes whose marks ran inside a serial launch: not in switch_seconds
+        self._last_pass_step = -1   # the step count of the last pass, so none runs twice
         # the static solve's scratch: velocities before a step; sums of residual^2, acting^2, kinetic energy
         self.velocity_before = ti.Vector.field(3, float, self.model.vertex_count)
         self.relax_sums = ti.field(float, 3)
@@ -171,57 +173,95 @@ class Simulator:
         taken, refined, coarsened = 0, 0, 0
         limit, left = None, 0   # the dt limit the rest of the interval is split for, and its steps left
         while end_time - self.time > 1e-12 * end_time:   # relative: frames of any length take steps
-            switched = self._pass_if_due()
+            in_launch = self._passes_in_launch()   # decided before the pass: it may change the path
+            switched = NO_SWITCH if in_launch else self._pass_if_due()
             refined += switched.refined
             coarsened += switched.coarsened
             if self.time_stepping.dt_for(self.finest_active_level) != limit:   # the first, or a level changed
                 limit = self.time_stepping.dt_for(self.finest_active_level)
                 left, dt = equal_steps(end_time - self.time, limit)
-            full, clock = min(left, self._steps_to_next_pass()), self.time
+            full, switched = self.advance(dt, left if in_launch else min(left, self._steps_to_next_pass()),
+                                          passes=in_launch)
+            refined += switched.refined
+            coarsened += switched.coarsened
+            clock = self.time
             for _ in range(full):   # the clock adds up as step by step
                 clock += dt
             left -= full
-            self.advance(dt, full)
             self.time = end_time if left == 0 else clock
             self.step_count += full
             taken += full
         return taken, SwitchResult(refined, coarsened)
 
+    def _pass_due(self, step_count):
+        """A switching pass is due before step ``step_count`` and has not run yet."""
+        return (self.switching is not None and step_count % self.switch_interval == 0
+                and step_count != self._last_pass_step)
+
     def _pass_if_due(self):
-        if self.switching is None or self.step_count % self.switch_interval != 0:
+        if not self._pass_due(self.step_count):
             return NO_SWITCH
         began = time.perf_counter()   # the pass reads counts back, so it has finished here
         switched = self.switch_levels()
+        self._last_pass_step = self.step_count
         self.switch_seconds += time.perf_counter() - began
         return switched
 
-    def _steps_to_next_pass(self):
+    def _steps_to_next_pass(self, step_count=None):
+        """Steps from ``step_count`` (the current one unless given) to the next pass not yet run."""
+        step_count = self.step_count if step_count is None else step_count
         if self.switching is None:
             return math.inf
-        return self.switch_interval - self.step_count % self.switch_interval
+        if self._pass_due(step_count):
+            return 0
+        return self.switch_interval - step_count % self.switch_interval
 
-    def advance(self, dt, count=1):
-        """``count`` steps of symplectic Euler with one dt (s), no switching pass: one serial launch
-        for all on the CPU when the active set is small, else one launch a step (advance_parallel)."""
+    def _passes_in_launch(self):
+        """Whether the switching passes run inside the serial steps' launch (advance_serial_switching):
+        a separate launch costs ~60 us, more than the marks of a few hundred tets."""
+        return self.switching is not None and self._serial()
+
+    def advance(self, dt, count=1, passes=False):
+        """``count`` steps of symplectic Euler with one dt (s): one serial launch for all on the
+        CPU when the active set is small, else one launch a step (advance_parallel). No
+        switching pass unless ``passes`` (the serial path only): then the passes due among the
+        steps run in the same launch, and it stops at the first that marks a switch, which is
+        applied here. Returns (steps taken, SwitchResult of that pass)."""
         self.last_dt = dt   # what a frame's stats report
-        if self.contact.moving or self.prescribed.count:   # the paths, PATH_CAPACITY steps a launch
-            done = 0
-            while done < count:
-                batch = min(count - done, PATH_CAPACITY)
+        paths = self.contact.moving or self.prescribed.count   # uploaded PATH_CAPACITY steps a launch
+        done = 0
+        while done < count:
+            batch = min(count - done, PATH_CAPACITY) if paths else count - done
+            if paths:
                 self.contact.place(self.time + done * dt, dt, batch)
                 self.prescribed.place(self.time + done * dt, dt, batch)
-                self._launch(dt, batch)
-                done += batch
-        else:
-            self._launch(dt, count)
-        self.contact.impulse_time += dt * count
+            taken, switched = self._launch(dt, batch, passes, self.step_count + done)
+            done += taken
+            self.contact.impulse_time += dt * taken
+            if switched.switched:
+                return done, switched
+        return done, NO_SWITCH
 
-    def _launch(self, dt, count):
-        if self._serial():
-            self.advance_serial(dt, count)
-        else:
+    def _launch(self, dt, count, passes, step_count):
+        """``count`` steps from step ``step_count`` on; returns (steps taken, SwitchResult)."""
+        if not self._serial():
             for step in range(count):
                 self.advance_parallel(dt, step)
+            return count, NO_SWITCH
+        if not passes:
+            self.advance_serial(dt, count)
+            return count, NO_SWITCH
+        taken, refined, coarsened, ran = self.advance_serial_switching(
+            dt, count, self._steps_to_next_pass(step_count), self.switch_interval,
+            *self.switcher.mark_arguments(self.switching))
+        self.passes_in_launch += ran
+        switched = SwitchResult(int(refined), int(coarsened))
+        if switched.switched:
+            began = time.perf_counter()
+            self._last_pass_step = step_count + taken
+            self._take_counts(self.switcher.apply())
+            self.switch_seconds += time.perf_counter() - began
+        return int(taken), switched
 
     def _serial(self):
         return 0 < self.active_count <= self.serial_max_active
@@ -240,6 +280,30 @@ class Simulator:
         ti.loop_config(serialize=True)
         for step in range(count):
             self._step(dt, step)
+
+    @ti.kernel
+    def advance_serial_switching(self, dt: float, count: ti.i32, first_pass: ti.i32, interval: ti.i32,
+                                 with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
+                                 recovery_floor: float, hysteresis: float,
+                                 coarsen_tol: float) -> ti.types.vector(4, ti.i32):
+        """``advance_serial`` with the switching passes due among its steps in the same launch: a
+        pass's marks before step s when s >= first_pass and (s - first_pass) % interval == 0,
+        the same arithmetic as LevelSwitcher.mark. It stops before the step of the first pass
+        that marks a switch, for the host to apply. Returns (steps taken, refined, coarsened
+        by that pass, passes run)."""
+        taken, refined, coarsened, ran = count, 0, 0, 0
+        ti.loop_config(serialize=True)
+        for step in range(count):
+            if step >= first_pass and (step - first_pass) % interval == 0:
+                self.switcher.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+                ran += 1
+                refined = self.switcher.tally[Tally.REFINED]
+                coarsened = self.switcher.tally[Tally.COARSENED]
+                if refined + coarsened > 0:
+                    taken = step
+                    break
+            self._step(dt, step)
+        return ti.Vector([taken, refined, coarsened, ran])
 
     @ti.func
     def _step(self, dt, step):
@@ -328,9 +392,9 @@ class Simulator:
 
     def switch_levels(self, options=None):
         """One pass of paper 5 (with the run's options unless given); returns a SwitchResult."""
-        result = self.switcher.switch_levels(options or self.switching, serial=self._serial())
+        result, counts = self.switcher.switch_levels(options or self.switching, serial=self._serial())
         if result.switched:   # only then does the host learn anything new
-            self._read_counts()
+            self._take_counts(counts)
         return result
 
     # ------------------------------------------------------------ setting the state
@@ -343,7 +407,9 @@ class Simulator:
         self._rebuilt()
         self.time = 0.0
         self.step_count = 0
+        self._last_pass_step = -1
         self.switch_seconds = 0.0
+        self.passes_in_launch = 0
         self.last_dt = 0.0   # no step yet
 
     def set_active(self, active):
@@ -352,11 +418,10 @@ class Simulator:
         self._rebuilt()
 
     def _rebuilt(self):
-        self.active.rebuild()
-        self._read_counts()
+        self._take_counts(self.active.rebuild())
 
-    def _read_counts(self):
-        counts = self.active.counts.to_numpy()
+    def _take_counts(self, counts):
+        """What the host keeps of the active set's counts (Count slots), as a rebuild returns them."""
         self.finest_active_level = int(counts[Count.FINEST_LEVEL])
         self.active_count = int(counts[Count.ACTIVE])
 

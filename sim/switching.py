@@ -81,12 +81,11 @@ class LevelSwitcher:
     def switch_levels(self, options, serial=False):
         """Mark refinements and coarsenings, apply them and rebuild the active set.
         serial: the marks on one thread (a small active set: see Simulator.advance).
-        Returns a SwitchResult, read back with the marks' launch."""
+        Returns a SwitchResult, read back with the marks' launch, and the active set's counts
+        after the apply (None when nothing switched)."""
         refined, coarsened = self._mark(options, serial)
         result = SwitchResult(int(refined), int(coarsened))
-        if result.switched:
-            self._apply()
-        return result
+        return result, (self.apply() if result.switched else None)
 
     def compile(self, options):
         """Run every kernel of a pass once with nothing switched, so that no later (timed) pass
@@ -94,12 +93,18 @@ class LevelSwitcher:
         for serial in (False, True):
             self._mark(options, serial)
         self.tet_switch.fill(Switch.KEEP)
-        self._apply()
+        self.apply()
 
     def _mark(self, options, serial):
+        return self.mark(serial, *self.mark_arguments(options))
+
+    @staticmethod
+    def mark_arguments(options):
+        """The marks' kernel arguments from SwitchingOptions: (with_recovery, max_level,
+        recovery_tol (0: off), recovery_floor, hysteresis, coarsen_tol)."""
         recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
-        return self.mark(serial, recovery > 0, options.max_level, recovery, options.recovery_floor,
-                         options.hysteresis, options.coarsen_tol)
+        return (recovery > 0, options.max_level, recovery, options.recovery_floor, options.hysteresis,
+                options.coarsen_tol)
 
     @ti.kernel
     def mark(self, serial: ti.template(), with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
@@ -111,31 +116,49 @@ class LevelSwitcher:
         if ti.static(serial):
             ti.loop_config(serialize=True)
             for _ in range(1):   # the loops inside run on this one thread, with no hand-offs
-                self._marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+                self.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
         else:
-            self._marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+            self.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
         return ti.Vector([self.tally[Tally.REFINED], self.tally[Tally.COARSENED]])
 
     @ti.func
-    def _marks(self, with_recovery: ti.template(), max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol):
+    def marks(self, with_recovery: ti.template(), max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol):
         if ti.static(with_recovery):
             self._recover_nodal_strain()
         self._mark_refinements(max_level, recovery_tol, recovery_floor)
         self._mark_coarsenings(hysteresis, coarsen_tol, recovery_tol, recovery_floor)
 
-    def _apply(self):
+    def apply(self):
+        """Apply the marks (tet_switch), rebuild the active set and restore momentum, in one
+        launch; returns the active set's counts (Count slots)."""
+        self.active.rebuild_count += 1
+        return self.apply_kernel()
+
+    @ti.kernel
+    def apply_kernel(self) -> ti.types.vector(len(Count), ti.i32):
+        if ti.static(self.active.serial_rebuild):   # on one thread on the CPU, as ActiveSet.rebuild
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                self._apply_stages()
+        else:
+            self._apply_stages()
+        return self.active.counts_vector()
+
+    @ti.func
+    def _apply_stages(self):
         self._measure_momentum(0)
-        self.apply_switches()
-        self.clear_coarsen_marks()
-        self.active.rebuild()
+        self._apply_switches()
+        self._clear_coarsen_marks()
+        self.active.rebuild_stages()
         self._measure_momentum(1)
         self._restore_momentum()
-        self.node_switched.fill(0)
-        self.active.resolve_hanging_kernel()
+        for i in range(self.node_switched.shape[0]):
+            self.node_switched[i] = 0
+        self.active.resolve_hanging()
 
     # ------------------------------------------------------------ momentum across a switch
-    @ti.kernel
-    def _measure_momentum(self, after: ti.i32):
+    @ti.func
+    def _measure_momentum(self, after: ti.template()):
         """Linear and angular momentum (about the origin) of the degrees of freedom."""
         p = ti.Vector.zero(float, 3)
         l = ti.Vector.zero(float, 3)
@@ -176,7 +199,7 @@ class LevelSwitcher:
         (a collinear set has a zero principal moment; det / tr^3 is 1/27 for a round one)."""
         return mass > 0.0 and inertia.determinant() > 1e-4 * inertia.trace() ** 3
 
-    @ti.kernel
+    @ti.func
     def _restore_momentum(self):
         """Lumped masses change when elements switch (a parent's node masses differ from what
         its children give them), so interpolated velocities alone move linear and angular
@@ -255,14 +278,6 @@ class LevelSwitcher:
         return ok
 
     @ti.func
-    def _own_strain(self, t, j, e):
-        """Tet t's own strain at its node j: its constant strain e (linear), its field there (quadratic)."""
-        out = e
-        if ti.static(self.model.quadratic):
-            out = self.element.node_strain(t, j)
-        return out
-
-    @ti.func
     def _recovery_ok(self, t, e, threshold):
         """The tet's recovery error estimate is at most ``threshold`` (a strain): the RMS over
         its nodes of the recovered strain minus its own there (its constant strain e at the
@@ -273,13 +288,19 @@ class LevelSwitcher:
         per = ti.static(self.element.node_count)
         error = 0.0
         nodes = self.element.tet_nodes[t]
-        for j in range(per):   # a runtime loop: one copy of node_strain to compile, not ten
+        F0, F1, F2, F3 = [ti.Matrix.zero(float, 3, 3) for _ in ti.static(range(4))]
+        if ti.static(self.model.quadratic):   # one gather for all 10 nodes: F is linear inside
+            F0, F1, F2, F3 = self.element.corner_gradients(t)
+        for j in range(per):   # a runtime loop: one copy of the strain code to compile, not ten
             i = 0
             for m in ti.static(range(per)):   # nodes[j] without dynamic indexing
                 if m == j:
                     i = nodes[m]
             if self.node_weight[i] > 0.0:
-                d = self.node_strain[i] / self.node_weight[i] - self._own_strain(t, j, e)
+                own = e   # linear: the tet's constant strain; quadratic: its own field at node j
+                if ti.static(self.model.quadratic):
+                    own = self.element.corner_strain(F0, F1, F2, F3, j)
+                d = self.node_strain[i] / self.node_weight[i] - own
                 error += d.dot(C @ d) / per
         return error <= threshold * threshold * self.model.constants_stiffness[row]
 
@@ -388,6 +409,10 @@ class LevelSwitcher:
     # ------------------------------------------------------------ apply
     @ti.kernel
     def apply_switches(self):
+        self._apply_switches()
+
+    @ti.func
+    def _apply_switches(self):
         """Refined tets hand over to their children, whose new nodes take the parent's
         interpolant (linear: edge midpoints; quadratic: the parent's quadratic field, so the
         displacement field does not change); coarsened families hand over to their parent."""
@@ -424,6 +449,10 @@ class LevelSwitcher:
 
     @ti.kernel
     def clear_coarsen_marks(self):
+        self._clear_coarsen_marks()
+
+    @ti.func
+    def _clear_coarsen_marks(self):
         """Coarsen marks sit on parents, which apply_switches does not visit: clear them."""
         for k in range(self.active.counts[Count.ACTIVE]):
             p = self.model.tet_parent[self.active.active_list[k]]

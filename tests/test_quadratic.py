@@ -116,6 +116,41 @@ def test_a_quadratic_displacement_gives_its_exact_strain_at_every_quadrature_poi
             assert np.abs(measured[:, q] - exact).max() < ROUNDOFF, (level, q, np.abs(measured[:, q] - exact).max())
 
 
+@ti.kernel
+def node_strains_both_ways(element: ti.template(), tets: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[k, j, 0]: element.node_strain(t, j); out[k, j, 1]: corner_strain of corner_gradients (t = tets[k])."""
+    for k in range(tets.shape[0]):
+        t = tets[k]
+        F0, F1, F2, F3 = element.corner_gradients(t)
+        for j in range(10):
+            a = element.node_strain(t, j)
+            b = element.corner_strain(F0, F1, F2, F3, j)
+            for c in ti.static(range(6)):
+                out[k, j, 0, c] = a[c]
+                out[k, j, 1, c] = b[c]
+
+
+def test_node_strains_are_exact_for_a_quadratic_displacement_both_ways(trees, clamped):
+    """The recovery indicator's own strains at a tet's 10 nodes (switching._recovery_ok: the
+    corner gradients, F being linear inside) and node_strain (the nodal recovery) are the
+    exact Green strain at the node for a displacement the element reproduces."""
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    rng = np.random.default_rng(5)
+    X = tree.vertex_rest
+    u, grad = quadratic_field(X, rng, 0.05)
+    sim.set_positions(X + u)
+    tets = np.flatnonzero(tree.tet_level <= 1).astype(np.int32)
+    out = np.zeros((len(tets), 10, 2, 6))
+    node_strains_both_ways(sim.element, tets, out)
+    F = np.eye(3) + grad(X[tree.tet_nodes[tets]].reshape(-1, 3))
+    Et = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(3))
+    exact = np.stack([Et[:, 0, 0], Et[:, 1, 1], Et[:, 2, 2], 2 * Et[:, 1, 2], 2 * Et[:, 0, 2], 2 * Et[:, 0, 1]], 1)
+    for way in range(2):
+        error = np.abs(out[:, :, way].reshape(-1, 6) - exact).max()
+        assert error < ROUNDOFF, (way, error)
+    assert np.abs(exact).max() > 0.01   # a strain worth checking
+
+
 def random_deformation(X, rng, scale=0.03):
     return X + scale * rng.normal(size=X.shape) * np.array(SIZE) / np.array(CELLS)
 

@@ -7,6 +7,13 @@ from sim.elements.shape import (CORNER_MASS_FRACTION, EDGE_MASS_FRACTION, QUADRA
 from sim.elements.stress import green_strain, stable_pk1, strain_voigt, viscous_pk2
 
 EDGES = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))   # edge node 4 + k sits on EDGES[k]
+# At corner c: grad N_c = 3 g_c, the other corners' -g_a, and the edge node (c, m)'s 4 g_m (all
+# others vanish); CORNER_EDGES[c]: (edge node, m) for the edges at c.
+CORNER_EDGES = tuple(tuple((4 + k, j if c == i else i) for k, (i, j) in enumerate(EDGES) if c in (i, j))
+                     for c in range(4))
+# F at node n as a combination of the corners' F (F is linear): itself, or the mean of the edge's two
+NODE_CORNER_WEIGHTS = tuple(tuple(float(c == n) for c in range(4)) for n in range(4)) + \
+    tuple(tuple(0.5 * (c in edge) for c in range(4)) for edge in EDGES)
 
 
 @ti.data_oriented
@@ -87,6 +94,26 @@ class QuadraticTet:
         return strain_voigt(green_strain(self._gather(t, self.state.x) @ G))
 
     @ti.func
+    def corner_gradients(self, t):
+        """The deformation gradient F at the 4 corners of tet t from one gather. F is linear over
+        a quadratic tet, so these give it everywhere (corner_strain)."""
+        X = self._gather(t, self.state.x)
+        g = self._barycentric_gradients(t)
+        return _corner_gradient(X, g, 0), _corner_gradient(X, g, 1), _corner_gradient(X, g, 2), \
+            _corner_gradient(X, g, 3)
+
+    @ti.func
+    def corner_strain(self, F0, F1, F2, F3, j):
+        """Green strain (Voigt) at node j (0..3 corners, 4..9 edge midpoints) from the corner
+        gradients (corner_gradients): node_strain(t, j) up to round-off, without a gather."""
+        w = ti.Vector.zero(float, 4)   # F at node j = sum_c w_c F_c
+        for n in ti.static(range(10)):
+            if j == n:
+                for c in ti.static(range(4)):
+                    w[c] = NODE_CORNER_WEIGHTS[n][c]
+        return strain_voigt(green_strain(w[0] * F0 + w[1] * F1 + w[2] * F2 + w[3] * F3))
+
+    @ti.func
     def strain(self, t):
         """Mean Green strain (Voigt) of the 4 quadrature points at the current positions."""
         X = self._gather(t, self.state.x)
@@ -130,3 +157,24 @@ class QuadraticTet:
             e = strain_voigt(green_strain(X @ self._shape_gradients(g, self._quadrature_point(q))))
             total += QUADRATURE_WEIGHT * 0.5 * e.dot(C @ e)
         return self.model.tet_rest_volume[t] * total
+
+
+@ti.func
+def _column(M, a: ti.template()):
+    return ti.Vector([M[0, a], M[1, a], M[2, a]])
+
+
+@ti.func
+def _row(M, a: ti.template()):
+    return ti.Vector([M[a, 0], M[a, 1], M[a, 2]])
+
+
+@ti.func
+def _corner_gradient(X, g, c: ti.template()):
+    """F at corner c of a quadratic tet: X (3, 10) node positions, g (4, 3) barycentric gradients."""
+    F = ti.Matrix.zero(float, 3, 3)
+    for a in ti.static(range(4)):
+        F += (3.0 if a == c else -1.0) * _column(X, a).outer_product(_row(g, a))
+    for edge in ti.static(CORNER_EDGES[c]):
+        F += 4.0 * _column(X, edge[0]).outer_product(_row(g, edge[1]))
+    return F
