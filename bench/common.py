@@ -67,28 +67,29 @@ def make_run(scene):
     return run
 
 
-_EMPTY_LAUNCH = []
-
-
-def switching_seconds(sim, repeat=50):
+def switching_seconds(sim, blocks=5):
     """Wall seconds a run spent switching: its passes run from the host (sim.switch_seconds), and
-    an estimate for those whose marks ran inside the serial steps' launch (sim.passes_in_launch,
-    which no clock can split from the steps): their number times the marks' cost on the run's
-    final active set, timed in a launch of their own less an empty launch that returns as much."""
+    an estimate for those whose marks ran inside the serial steps' launch (sim.passes_in_launch),
+    which no clock can split from the steps: their number times the cost of a pass measured on the
+    run's final active set, as the difference between the steps with their passes inside the launch
+    and the plain serial steps (blocks alternated, medians). None when the measurement switched
+    something (the launch stops there), so the estimate is missing rather than wrong."""
     if not sim.passes_in_launch:
         return sim.switch_seconds
-    import taichi as ti
-    if not _EMPTY_LAUNCH:
-        @ti.kernel
-        def empty() -> ti.types.vector(2, ti.i32):
-            return ti.Vector([0, 0])
-        empty()   # compiled here, not in the timing
-        _EMPTY_LAUNCH.append(empty)
+    dt, interval = sim.last_dt, sim.switch_interval
+    steps = 8 * interval
     arguments = sim.switcher.mark_arguments(sim.switching)
-    marks = time_call(lambda: sim.switcher.mark(True, *arguments), repeat)
-    launch = time_call(_EMPTY_LAUNCH[0], repeat)
-    sim.switcher.tet_switch.fill(0)   # the marks are thrown away
-    return sim.switch_seconds + sim.passes_in_launch * max(marks - launch, 0.0)
+    plain, fused = [], []
+    for _ in range(blocks):
+        plain.append(time_call(lambda: sim.advance_serial(dt, steps), 1))
+        began = time.perf_counter()
+        taken = sim.advance_serial_switching(dt, steps, 0, interval, *arguments)[0]
+        sync()
+        fused.append(time.perf_counter() - began)
+        if taken < steps:
+            return None
+    per_pass = (np.median(fused) - np.median(plain)) / (steps // interval)
+    return sim.switch_seconds + sim.passes_in_launch * max(per_pass, 0.0)
 
 
 def quartiles(values):

@@ -139,10 +139,14 @@ def simulate(scene, window, samples, count):
             tips.append(tip)
     counts = np.array(counts, dtype=float)
     return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=run.time, steps=run.step_count,
-                wall_per_simulated_s=wall / run.time, switch_share=common.switching_seconds(sim) / wall,
+                wall_per_simulated_s=wall / run.time, switch_share=share(common.switching_seconds(sim), wall),
                 rebuilds=int(sim.rebuild_count - rebuilds_at_start), mean_active_per_level=counts.mean(axis=0).tolist(),
                 mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
                 series=dict(t=times, tip_m=tip_series))
+
+
+def share(seconds, wall):
+    return None if seconds is None else seconds / wall
 
 
 def scaled_linear(setting, level, cfg):
@@ -185,7 +189,7 @@ def measure(setting, cfg):
         rows[name] = simulate(scene, window, cfg["samples"], count)
         r = rows[name]
         log(f"{setting} {name}: tip {1e3 * r['tip_m']:.4f} mm, {r['wall_per_simulated_s']:.3f} s per "
-            f"simulated s, mean active {r['mean_active']:.0f}, switching {100 * r['switch_share']:.1f} % "
+            f"simulated s, mean active {r['mean_active']:.0f}, switching {share_text(r['switch_share'])} "
             f"({time.perf_counter() - t0:.1f} s)")
     for level in sorted(set([cfg["scaled_linear"].get(setting)]) - {None}):
         rows[f"uniform linear L{level} (scaled)"] = scaled_linear(setting, level, cfg)
@@ -409,7 +413,8 @@ def worst_case(cfg):
         out[name] = dict(steps=run.step_count, ms_per_step=1e3 * wall / run.step_count,
                          passes=passes, passes_that_switched=int(switched),
                          rebuilds=int(sim.rebuild_count - rebuilds_at_start),
-                         switch_share=common.switching_seconds(sim) / wall, final_active_per_level=counts.tolist())
+                         switch_share=share(common.switching_seconds(sim), wall),
+                         final_active_per_level=counts.tolist())
         log(f"worst case {name}: {out[name]['ms_per_step']:.3f} ms/step, {switched} of {passes} intervals switched")
     adaptive, uniform = out["adaptive quadratic, switching"], out["uniform quadratic finest"]
     return dict(setting=w["setting"], window_s=window, runs=out,
@@ -496,7 +501,8 @@ def goals(result):
 def max_switching_share(settings):
     """The largest switching share among the adaptive runs of every setting, and whose it is."""
     shares = [dict(setting=setting, run=name, share=r["switch_share"])
-              for setting, rows in settings.items() for name, r in rows["runs"].items() if family(name) == "adaptive"]
+              for setting, rows in settings.items() for name, r in rows["runs"].items()
+              if family(name) == "adaptive" and r["switch_share"] is not None]
     return max(shares, key=lambda s: s["share"]) if shares else None
 
 
@@ -517,6 +523,10 @@ def summarize(result):
 # ---------------------------------------------------------------- report
 def percent_text(v):
     return "-" if v is None else f"{100 * v:+.2f} %"
+
+
+def share_text(v):
+    return "-" if v is None else f"{100 * v:.1f} %"
 
 
 def ratio_text(v):
@@ -571,7 +581,7 @@ def write_markdown(result, path):
             per = ", ".join(f"{n:.0f}" for n in r["mean_active_per_level"])
             note = f" ({r['note']})" if r.get("note") else ""
             lines.append(f"| {name}{note} | {percent_text(r['tip_error'])} | {r['wall_per_simulated_s']:.3g} | {per} | "
-                         f"{100 * r['switch_share']:.1f} % |")
+                         f"{share_text(r['switch_share'])} |")
         lines.append("")
     if "frequency" in result:
         fr = result["frequency"]
@@ -611,7 +621,7 @@ def write_markdown(result, path):
                   "|---|---|---|---|---|---|"]
         for name, r in wc["runs"].items():
             lines.append(f"| {name} | {r['ms_per_step']:.3f} | {r['passes_that_switched']} of {r['passes']} | "
-                         f"{r['rebuilds']} | {100 * r['switch_share']:.1f} % | {r['final_active_per_level']} |")
+                         f"{r['rebuilds']} | {share_text(r['switch_share'])} | {r['final_active_per_level']} |")
         lines.append("")
     lines += ["![tip error against cost](results.png)", ""]
     with open(path, "w") as handle:

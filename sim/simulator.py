@@ -151,6 +151,7 @@ class Simulator:
         self.active_count = 0
         # the serial path only on the CPU: on a GPU it would run on one thread
         self.serial_max_active = serial_max_active() if ti.lang.impl.current_cfg().arch == ti.cpu else 0
+        self.switcher.allocate_own_node_strain()   # last of all fields (see there)
 
     # ------------------------------------------------------------ stepping
     def step(self, dt_limit=math.inf):

@@ -71,6 +71,17 @@ class LevelSwitcher:
         self.tally = ti.field(ti.i32, len(Tally))
         self.node_switched = ti.field(ti.i32, N)               # a node of a switched family this pass
         self.momentum = ti.Vector.field(3, float, 4)           # linear, angular: before, then after
+        self.own_node_strain = None   # allocate_own_node_strain
+
+    def allocate_own_node_strain(self):
+        """Scratch of the recovery indicator for quadratic elements: own_node_strain (T, 10) each
+        active slot's own strain at its 10 nodes, computed once a pass from 4 corner gradients
+        and read by the nodal recovery and the tets' estimates (each would else evaluate it
+        again, with a gather of the tet's 10 nodes: 20 times a tet a pass). Simulator allocates
+        it after all its other fields: the offline cache keys a kernel by the layout of the
+        field trees it reads, so a field among the others would make every kernel compile again."""
+        if self.model.quadratic:
+            self.own_node_strain = ti.Vector.field(6, float, (self.model.tet_count, 10))
 
     def reset(self):
         self.tet_switch.fill(0)
@@ -247,6 +258,11 @@ class LevelSwitcher:
             self.energy_sums[0] += self.model.tet_rest_volume[t] * e.dot(self.model.constants_C[row] @ e)
             self.energy_sums[1] += self.model.tet_rest_volume[t] * self.model.constants_stiffness[row]
         self.strain_scale[None] = ti.sqrt(self.energy_sums[0] / self.energy_sums[1])
+        if ti.static(self.model.quadratic):   # each active tet's own strain at its 10 nodes, once
+            for k in range(self.active.counts[Count.ACTIVE]):
+                F0, F1, F2, F3 = self.element.corner_gradients(self.active.active_list[k])
+                for j in range(10):
+                    self.own_node_strain[k, j] = self.element.corner_strain(F0, F1, F2, F3, j)
         for n in range(self.active.counts[Count.NEEDED]):
             i = self.active.needed_list[n]
             strain = ti.Vector.zero(float, 6)
@@ -255,8 +271,8 @@ class LevelSwitcher:
                 t = self.active.active_list[self.active.vertex_nodes[e] // per]
                 if ti.static(self.model.quadratic):
                     # the incident tets' own strain fields at this node (corner or edge node)
-                    j = self.active.vertex_nodes[e] % per
-                    strain += self.model.tet_rest_volume[t] * self.element.node_strain(t, j)
+                    k, j = self.active.vertex_nodes[e] // per, self.active.vertex_nodes[e] % per
+                    strain += self.model.tet_rest_volume[t] * self.own_node_strain[k, j]
                     weight += self.model.tet_rest_volume[t]
                 else:
                     strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
@@ -278,19 +294,21 @@ class LevelSwitcher:
         return ok
 
     @ti.func
-    def _recovery_ok(self, t, e, threshold):
+    def _recovery_ok(self, t, e, threshold, k):
         """The tet's recovery error estimate is at most ``threshold`` (a strain): the RMS over
         its nodes of the recovered strain minus its own there (its constant strain e at the
         corners, linear; its own field at its 10 nodes, quadratic), in the energy norm of its
-        C divided by lambda_max(C), the same units as strain_scale."""
+        C divided by lambda_max(C), the same units as strain_scale. k: t's active slot, whose
+        own strains this pass's recovery left in own_node_strain; -1 (a parent): computed here."""
         row = self.model.tet_constants[t]
         C = self.model.constants_C[row]
         per = ti.static(self.element.node_count)
         error = 0.0
         nodes = self.element.tet_nodes[t]
         F0, F1, F2, F3 = [ti.Matrix.zero(float, 3, 3) for _ in ti.static(range(4))]
-        if ti.static(self.model.quadratic):   # one gather for all 10 nodes: F is linear inside
-            F0, F1, F2, F3 = self.element.corner_gradients(t)
+        if ti.static(self.model.quadratic):
+            if k < 0:   # not an active slot (a parent): one gather for all 10 nodes, F is linear inside
+                F0, F1, F2, F3 = self.element.corner_gradients(t)
         for j in range(per):   # a runtime loop: one copy of the strain code to compile, not ten
             i = 0
             for m in ti.static(range(per)):   # nodes[j] without dynamic indexing
@@ -299,7 +317,10 @@ class LevelSwitcher:
             if self.node_weight[i] > 0.0:
                 own = e   # linear: the tet's constant strain; quadratic: its own field at node j
                 if ti.static(self.model.quadratic):
-                    own = self.element.corner_strain(F0, F1, F2, F3, j)
+                    if k >= 0:   # active slot k: the pass's own_node_strain
+                        own = self.own_node_strain[k, j]
+                    else:
+                        own = self.element.corner_strain(F0, F1, F2, F3, j)
                 d = self.node_strain[i] / self.node_weight[i] - own
                 error += d.dot(C @ d) / per
         return error <= threshold * threshold * self.model.constants_stiffness[row]
@@ -330,7 +351,7 @@ class LevelSwitcher:
                         refine = refine | (1 - self._inside(self.element.point_strain[t, q], row, 1.0))
                 if recovery_tol > 0.0 and not refine:
                     threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
-                    refine = 1 - self._recovery_ok(t, e, threshold)
+                    refine = 1 - self._recovery_ok(t, e, threshold, k)
                 if refine:
                     self.tet_switch[t] = Switch.REFINE
                     ti.atomic_add(self.tally[Tally.REFINED], 1)
@@ -362,11 +383,14 @@ class LevelSwitcher:
                     e_parent = self.element.strain(p)
                     ok = self._inside(e_parent, row, hysteresis)
                     w = self._range_half_width(row)
-                    if recovery_tol > 0.0:
+                    # each test only where the cheaper ones before it passed (in a refined region the
+                    # parent's own estimate fails, and the children's 48 edge nodes go unread)
+                    if recovery_tol > 0.0 and ok:
                         threshold = hysteresis * recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
-                        ok = ok * self._recovery_ok(p, e_parent, threshold)
+                        ok = self._recovery_ok(p, e_parent, threshold, -1)
                     if ti.static(self.model.quadratic):
-                        ok = ok * self._children_follow_parent(p, coarsen_tol, recovery_tol, recovery_floor)
+                        if ok:
+                            ok = self._children_follow_parent(p, coarsen_tol, recovery_tol, recovery_floor)
                     else:
                         # an unbounded range (a tet its coarse element reproduces) says nothing
                         # about agreement: measure it against the indicator's strain scale then
