@@ -40,7 +40,7 @@ def positive(value):
 def test_the_quick_bench_writes_its_tables_and_plot(quick):
     out, _ = quick
     text = (out / "results.md").read_text()
-    assert "## Equal accuracy" in text and "## Goals (issue 16)" in text
+    assert "## Equal accuracy" in text and "## Goals (issues 15 and 16)" in text
     assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -145,9 +145,15 @@ def test_equal_accuracy_and_goals_on_made_up_runs():
     assert rows[0.01]["best_adaptive_never_refined"] is False
     assert math.isclose(rows[0.01]["speedup_vs_uniform_quadratic"], 10.0 / 2.5)
     assert rows[0.01]["best_uniform_linear"] is None
+    for name, run in settings["small"]["runs"].items():   # the switching shares, None where not measured
+        run["switch_share"] = {"adaptive quadratic rt=0.1": 0.18, "adaptive quadratic, condition alone": None}.get(
+            name, 0.0)
+    share = bench.max_switching_share(settings)
+    assert (share["run"], share["share"]) == ("adaptive quadratic rt=0.1", 0.18)
     result = dict(summary=dict(equal_accuracy=list(rows.values()), step_overhead_ms=0.01,
-                               real_time_factor={"cantilever.py": 0.5}))
+                               real_time_factor={"cantilever.py": 0.5}, max_switching_share=share))
     by_text = {g["goal"]: g for g in bench.goals(result)}
+    assert by_text["switching passes under 15 % of the time of every dynamic adaptive run (issue 15)"]["met"] is False
     linear = by_text["small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run"]
     assert linear["lower_bound"] and linear["met"] is None, "a bound of 1.7x neither meets nor misses 30x"
     assert by_text["step overhead at most 0.03 ms"]["met"] is True
