@@ -81,8 +81,9 @@ class QuadraticTet:
     @ti.func
     def node_strain(self, t, j):
         """Green strain (Voigt) of tet t's own field at its node j (0..3 corners, 4..9 edge
-        midpoints; the strain varies over a quadratic element, so the recovery indicator
-        compares these across elements)."""
+        midpoints) from the shape functions' gradients there: what the recovery indicator
+        compares across elements, which it takes from corner_gradients and corner_strain (one
+        gather for all 10 nodes); tests/test_quadratic.py checks both against exact strains."""
         l = ti.Vector.zero(float, 4)
         for i in ti.static(range(4)):
             l[i] = ti.select(i == j, 1.0, 0.0)
