@@ -35,12 +35,21 @@ class EmbeddedSurface:
     vertices: (M, 3) rest positions, metres; faces: (K, 3) int;
     tet: (L, M) the tet of each level that holds each vertex;
     bary: (L, M, 4) its barycentric coordinates there (may stray slightly
-    outside [0, 1] for points just outside the voxel hull).
+    outside [0, 1] for points just outside the voxel hull);
+    samples: (P, 3) m, points covering the surface for contact (sim.contact), the vertices
+    first; sample_level (P,): the level whose tets they are dense enough for (embed_surface);
+    sample_tet (L, P): the tet of each level that holds each; sample_bary (L, P, 4),
+    sample_overhang (L, P, 3) m: where they are there (inside_and_overhang).
     """
     vertices: np.ndarray
     faces: np.ndarray
     tet: np.ndarray
     bary: np.ndarray
+    samples: np.ndarray
+    sample_level: np.ndarray
+    sample_tet: np.ndarray
+    sample_bary: np.ndarray
+    sample_overhang: np.ndarray
 
 
 @dataclass
@@ -350,10 +359,42 @@ def barycentric(points, corners):
 
 
 def embed_surface(tree, surface_vertices, surface_faces, candidates=16):
-    """Locate each surface vertex in one tet per level (coarse to fine)."""
+    """The surface mesh's vertices and its contact samples, each located in one tet per level.
+    The samples of level l are surface_samples at level l's mean edge length (and at level 0 the
+    vertices): where the active tets are of level l, contact uses the samples of levels <= l."""
+    vertices = np.asarray(surface_vertices, dtype=np.float64)
+    faces = np.asarray(surface_faces, dtype=np.int32)
+    level0 = tree.vertex_rest[tree.level_tets(0)]
+    edge = np.linalg.norm(level0[:, TET_EDGES[:, 0]] - level0[:, TET_EDGES[:, 1]], axis=2).mean()
+    per_level = [surface_samples(vertices, faces, edge / 2 ** level, previous=2.0 * edge / 2 ** level if level else np.inf)
+                 for level in range(tree.level_count)]
+    per_level[0] = np.concatenate([vertices, per_level[0]])
+    samples = np.concatenate(per_level)
+    sample_level = np.repeat(np.arange(tree.level_count), [len(p) for p in per_level]).astype(np.int32)
+    sample_tet, sample_bary = locate_points(tree, samples, candidates)
+    return EmbeddedSurface(vertices, faces, *locate_points(tree, vertices, candidates), samples, sample_level,
+                           sample_tet, *inside_and_overhang(tree, samples, sample_tet, sample_bary))
+
+
+def inside_and_overhang(tree, points, tet, bary):
+    """How a point (P, 3) m that may lie a little outside its tet (..., P) with barycentric
+    coordinates bary (..., P, 4) is followed (sim.surface, sim.contact): as q + F d, q the point
+    of the tet whose coordinates are the clamped ones, >= 0 and summing to 1 (returned, (..., P, 4)),
+    d the point's rest offset from q (returned, (..., P, 3); 0 inside the tet), F a deformation
+    gradient. An interpolation with the coordinates themselves would extrapolate outside the
+    tet, which turns the small deformations of a fine tet into large moves of the point."""
+    inside = np.clip(bary, 0.0, None)
+    inside /= inside.sum(axis=-1, keepdims=True)
+    rest = tree.vertex_rest[tree.tet_vertices[tet]]                     # (..., P, 4, 3)
+    return inside, points - np.einsum("...k,...kd->...d", inside, rest)
+
+
+def locate_points(tree, points, candidates=16):
+    """(tet (L, P), bary (L, P, 4)): the tet of each level that holds each point (P, 3) m, the
+    one it is most inside (coarse to fine: level l + 1 only among the children of level l's),
+    and the point's barycentric coordinates there."""
     from scipy.spatial import cKDTree
 
-    points = np.asarray(surface_vertices, dtype=np.float64)
     level0 = tree.level_tets(0)
     centroids = tree.vertex_rest[level0].mean(axis=1)
     k = min(candidates, len(level0))
@@ -370,5 +411,25 @@ def embed_surface(tree, surface_vertices, surface_faces, candidates=16):
             tet = children[np.arange(len(points)), np.argmax(b.min(axis=2), axis=1)]
         tets_per_level.append(tet.astype(np.int32))
         bary_per_level.append(barycentric(points, tree.vertex_rest[tree.tet_vertices[tet]]))
-    return EmbeddedSurface(points, np.asarray(surface_faces, dtype=np.int32),
-                           np.stack(tets_per_level), np.stack(bary_per_level))
+    return np.stack(tets_per_level), np.stack(bary_per_level)
+
+
+def surface_samples(vertices, faces, spacing, previous=np.inf):
+    """Points (P, 3) on a triangle mesh's triangles, no further than about ``spacing`` (m)
+    apart, its vertices left out: on each triangle whose longest edge is n > 1 spacings, the
+    points of the n-fold subdivision of its barycentric grid other than its corners, unless
+    it was already as fine at ``previous`` spacing (points on an edge shared by two triangles
+    come twice; the contact does not mind)."""
+    triangles = vertices[faces]                                                   # (F, 3, 3)
+    longest = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(axis=1)
+    divisions = np.maximum(np.ceil(longest / spacing).astype(int), 1)
+    divisions[divisions == np.maximum(np.ceil(longest / previous).astype(int), 1)] = 1   # no finer than before
+    points = [np.zeros((0, 3))]
+    for n in np.unique(divisions[divisions > 1]):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        corner = ((i == 0) & (j == 0)) | ((i == n) & (j == 0)) | ((i == 0) & (j == n))
+        keep = (i + j <= n) & ~corner
+        a, b = i[keep] / n, j[keep] / n
+        grid = np.stack([1.0 - a - b, a, b], axis=1)                              # (G, 3) barycentric
+        points.append(np.einsum("gk,fkd->fgd", grid, triangles[divisions == n]).reshape(-1, 3))
+    return np.concatenate(points)

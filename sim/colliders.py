@@ -96,16 +96,17 @@ def evaluate(label, value, t, what, size=3):
     return vector
 
 
-def check_start_clear(colliders, points, field_names, length):
-    """SceneError unless every point (N, 3) m, the body's free vertices at rest, lies outside
-    every collider at t = 0: a body that starts inside one is pushed out by its contact in one
-    step, and so violently that the run diverges (the run fuzzer found it). field_names: the
-    scene field to name per collider; length: the body's size (m), for a round-off tolerance."""
+def check_start_clear(colliders, points, field_names, length, what="free vertices"):
+    """SceneError unless every point (N, 3) m, the body's free vertices at rest (``what``: the
+    message's name for them), lies outside every collider at t = 0: a body that starts inside
+    one is pushed out by its contact in one step, and so violently that the run diverges (the
+    run fuzzer found it). field_names: the scene field to name per collider; length: the body's
+    size (m), for a round-off tolerance."""
     for collider, field_name in zip(colliders, field_names):
         depth = collider.depth(points, 0.0)
         inside = depth > 1e-6 * length
         if inside.any():
-            raise _scene_error(f"{field_name}: at t = 0 s {inside.sum()} of the body's free vertices lie inside "
+            raise _scene_error(f"{field_name}: at t = 0 s {inside.sum()} of the body's {what} lie inside "
                                f"{type(collider).__name__} {collider.name!r}, up to {depth.max():.3g} m deep; "
                                f"start it clear of the body")
 

@@ -13,14 +13,42 @@ Every free node takes part, corner and edge nodes alike, each with its lumped ma
 momentum a node loses is what the collider receives, so the force on a collider is measured
 as the sum of those velocity changes times the masses, per unit time (``Contact.forces``).
 Fixed vertices are held by leaving them out of the free list (sim.active_set).
+
+A voxelized body keeps the voxels whose centre is inside its surface mesh, so the embedded
+surface it draws pokes out of them by up to about half a voxel in places, and lies inside them
+in others. Its nodes alone would let that surface sink into the ground, or stand it off the ground
+on voxel corners. So such a body's contact is by its surface's samples (points covering it at
+the active tets' size, hierarchy.tree.embed_surface). Before each step, node i's contact offset
+from collider c is the largest (x_i - p) . n_c(p) over the samples p of its active tets that it
+carries, n_c(p) being c's outward normal at p: a sample at the collider holds those nodes where
+they are relative to it, above it or below, so the visible surface, not the voxels, rests on the
+collider. Nodes with no offset take no part (voxel corners outside the mesh, nodes inside).
+
+A sample is followed as q + F0 d (hierarchy.tree.inside_and_overhang, as the drawn surface is,
+sim.surface): q a point of its tet, interpolated with the shape functions at the clamped
+barycentric coordinates (all >= 0, so q lies in the tet); d its rest offset from q (the
+overhang, 0 inside the tet); F0 the deformation gradient of its level-0 tet. The nodes it
+carries are those whose shape function is positive at q. Interpolating at the sample's own
+coordinates would extrapolate outside the tet, with weights down to -1.6 on a quadratic tet's
+nodes: pushing those out pulls the sample in, the next step's offsets push harder, and a run
+blew up so. At q the weights are >= -1/8 (a quadratic tet's corners), which leaves a static
+solve's residual a floor near 1e-4 (Simulation.static_tol is 1e-3); q from the corners alone
+(weights >= 0) has none, but lets the drawn surface bow into a collider by the bend of the
+tets' edges (5 mm in ball_against_wall's impact, against 0.005 mm so).
+
+The contact stays a projection of nodes, with the same friction and momentum bookkeeping.
 """
 import numpy as np
 import taichi as ti
 
 from sim.colliders import BoxCollider, PlaneCollider, SphereCollider
+from sim.elements.stress import deformation_gradient
 
 SPHERE, BOX, PLANE = 0, 1, 2
 KIND = {SphereCollider: SPHERE, BoxCollider: BOX, PlaneCollider: PLANE}
+
+# A contact offset below this means none: the node has no sample of the surface to hold.
+NO_OFFSET = -1.0e30
 
 # Steps whose collider positions one launch can take (a moving collider's path is uploaded
 # for the steps of a launch; more steps go in further launches).
@@ -45,6 +73,7 @@ class Contact:
         self.kinds = [KIND[type(c)] for c in self.colliders]
         self.moving = any(c.moving or c.velocity is not None for c in self.colliders)
         self.has_held = held is not None and bool(np.any(held))
+        self.has_offsets = False   # until allocate_surface_offsets
         n = max(self.count, 1)
         self.size = ti.Vector.field(3, float, n)          # sphere: radius in [0]; box: half sizes; plane: normal
         self.mu = ti.field(float, n)
@@ -59,6 +88,37 @@ class Contact:
         if self.has_held:
             self.free_axes.from_numpy(model.as_real(1.0 - np.asarray(held, dtype=np.float64)))
         self.place(0.0)
+
+    def allocate_surface_offsets(self, element, state, surface):
+        """Make the embedded surface (hierarchy.tree.EmbeddedSurface, or None) of a body with
+        colliders what touches them, by its samples (see the module). The Simulator calls this
+        after all its other fields: the offline cache keys a kernel by the layouts of the field
+        trees it reads, so bodies without an embedded surface keep their kernels.
+        sample_tet[l, m]: the level-l tet holding sample m; sample_bary[l, m]: the barycentric
+        coordinates there of q, a point of the tet near the sample, and sample_overhang[l, m]
+        the sample's offset from q, both at rest; sample_level[m]: the coarsest level whose
+        active tets use it."""
+        if not self.count or surface is None:
+            return
+        self.has_offsets = True
+        self.element, self.state = element, state
+        levels, samples = surface.sample_tet.shape
+        self.sample_tet = ti.field(ti.i32, (levels, samples))
+        self.sample_tet.from_numpy(surface.sample_tet.astype(np.int32))
+        self.sample_bary = ti.Vector.field(4, float, (levels, samples))
+        self.sample_bary.from_numpy(self.model.as_real(surface.sample_bary))
+        self.sample_overhang = ti.Vector.field(3, float, (levels, samples))   # m, at rest
+        self.sample_overhang.from_numpy(self.model.as_real(surface.sample_overhang))
+        self.sample_level = ti.field(ti.i32, samples)
+        self.sample_level.from_numpy(surface.sample_level.astype(np.int32))
+        self.offset = ti.field(float, (self.model.vertex_count, self.count))   # m, or NO_OFFSET
+        self.forget_offsets()
+
+    def forget_offsets(self):
+        """After the active tets changed: a node's offset from samples its tets no longer hold
+        must not stay (each step renews those of the nodes of tets that hold samples)."""
+        if self.has_offsets:
+            self.offset.fill(NO_OFFSET)
 
     @staticmethod
     def _size(collider):
@@ -128,10 +188,56 @@ class Contact:
                     axis = 2
                 normal = ti.Vector([0.0, 0.0, 0.0])
                 normal[axis] = 1.0 if r[axis] >= 0.0 else -1.0
+            elif ti.static(self.has_offsets):   # outside, maybe within an offset: the true distance
+                out = ti.max(gap, 0.0) * ti.math.sign(r)
+                if out.norm() > 0.0:
+                    depth = out.norm()
+                    normal = out / depth
         else:
             normal = self.size[c]
             depth = (x - centre).dot(normal)
         return depth, normal
+
+    @ti.func
+    def _sample_in_use(self, m):
+        """(active tet, level) of sample m, the tet -1 where its active level is too coarse for it."""
+        t, used_level = -1, 0
+        for level in ti.static(range(self.sample_tet.shape[0])):   # exactly one tet on each path is active
+            if self.state.tet_active[self.sample_tet[level, m]] and self.sample_level[m] <= level:
+                t, used_level = self.sample_tet[level, m], level
+        return t, used_level
+
+    @ti.func
+    def update_offsets(self, step):
+        """Each node's contact offsets (see the module) at the positions before step ``step``,
+        with the colliders where that step ends."""
+        samples = ti.static(self.sample_tet.shape[1])
+        x = ti.static(self.state.x)
+        for m in range(samples):   # the offsets these samples set start from none
+            t, _ = self._sample_in_use(m)
+            if t >= 0:
+                nodes = self.element.tet_nodes[t]
+                for j, c in ti.static(ti.ndrange(self.element.node_count, self.count)):
+                    self.offset[nodes[j], c] = NO_OFFSET
+        for m in range(samples):
+            t, level = self._sample_in_use(m)
+            if t >= 0:
+                nodes = self.element.tet_nodes[t]
+                bary = self.sample_bary[level, m]
+                weight = self.element.shape_values(bary)
+                q = ti.Vector.zero(float, 3)
+                for j in ti.static(range(self.element.node_count)):
+                    q += weight[j] * x[nodes[j]]
+                root = self.model.tet_vertices[self.sample_tet[0, m]]
+                F0 = deformation_gradient(x[root[0]], x[root[1]], x[root[2]], x[root[3]],
+                                          self.model.tet_Dm_inv[self.sample_tet[0, m]])
+                p = q + F0 @ self.sample_overhang[level, m]
+                for c in ti.static(range(self.count)):
+                    row = step if ti.static(self.moving) else 0
+                    _, normal = self._surface(c, p, self.path_position[row, c])
+                    for j in ti.static(range(self.element.node_count)):   # max: the same in any order
+                        if weight[j] > 0.0:   # the nodes that carry it
+                            ti.atomic_max(self.offset[nodes[j], c], (x[nodes[j]] - p).dot(normal))
 
     @ti.func
     def apply(self, i, mass, x, v, x_before, dt, step):
@@ -141,6 +247,8 @@ class Contact:
         for c in ti.static(range(self.count)):
             row = step if ti.static(self.moving) else 0
             depth, normal = self._surface(c, x, self.path_position[row, c])
+            if ti.static(self.has_offsets):   # a node without an offset takes no part
+                depth = depth - self.offset[i, c] if self.offset[i, c] > 0.5 * NO_OFFSET else 1.0
             if depth < 0.0:
                 x -= depth * normal
                 wall_velocity = self.path_velocity[row, c]

@@ -100,9 +100,12 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     fixed = fixed_mask(scene, tree.vertex_rest)
     colliders = scene.all_colliders
     has_ground = scene.simulation.ground_height is not None   # then it is the first collider
-    check_start_clear(colliders, tree.vertex_rest[~fixed], [
-        "Simulation.ground_height" if has_ground and i == 0 else f"{type(collider).__name__} {collider.name!r}.motion"
-        for i, collider in enumerate(colliders)], float(np.ptp(tree.vertex_rest, axis=0).max()))
+    field_names = ["Simulation.ground_height" if has_ground and i == 0 else
+                   f"{type(collider).__name__} {collider.name!r}.motion" for i, collider in enumerate(colliders)]
+    size = float(np.ptp(tree.vertex_rest, axis=0).max())
+    check_start_clear(colliders, tree.vertex_rest[~fixed], field_names, size)
+    if tree.surface is not None:   # it keeps the nodes off colliders (sim.contact): it must start clear too
+        check_start_clear(colliders, tree.surface.samples, field_names, size, what="surface points (contact samples)")
     if cache_dir == DEFAULT_CACHE:
         cache_dir = default_cache_dir()
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,

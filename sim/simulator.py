@@ -151,7 +151,8 @@ class Simulator:
         self.active_count = 0
         # the serial path only on the CPU: on a GPU it would run on one thread
         self.serial_max_active = serial_max_active() if ti.lang.impl.current_cfg().arch == ti.cpu else 0
-        self.switcher.allocate_own_node_strain()   # last of all fields (see there)
+        self.switcher.allocate_own_node_strain()   # last of all fields (see there), with the offsets
+        self.contact.allocate_surface_offsets(self.element, self.state, tree.surface)
 
     # ------------------------------------------------------------ stepping
     def step(self, dt_limit=math.inf):
@@ -310,6 +311,8 @@ class Simulator:
     def _step(self, dt, step):
         self.forces.compute()                        # strain, stress, nodal forces of active tets
         self.active.gather_to_masters(self.forces.f)  # forces on hanging vertices go to their masters
+        if ti.static(self.contact.has_offsets):
+            self.contact.update_offsets(step)        # an embedded surface keeps its nodes off colliders
         self._integrate(dt, step)                    # free vertices, then contact
         if ti.static(self.prescribed.count > 0):
             self.prescribed.apply(step)              # moved vertices where their paths are
@@ -423,6 +426,7 @@ class Simulator:
 
     def _take_counts(self, counts):
         """What the host keeps of the active set's counts (Count slots), as a rebuild returns them."""
+        self.contact.forget_offsets()   # the active tets changed
         self.finest_active_level = int(counts[Count.FINEST_LEVEL])
         self.active_count = int(counts[Count.ACTIVE])
 

@@ -6,7 +6,7 @@ shares their vertices: the triangle mesh is closed, without T-junctions.
 """
 import numpy as np
 
-from hierarchy.tree import TET_FACES
+from hierarchy.tree import TET_FACES, inside_and_overhang
 from sim.elements.shape import shape_values
 
 
@@ -94,7 +94,9 @@ def _split_pattern(tris, m, bits):
 
 def embedded_positions(tree, active, x):
     """Positions (M, 3) of the tree's embedded surface: each vertex follows the active tet that
-    holds it, by the tet's shape functions (affine for linear, quadratic for quadratic tets).
+    holds it, as q + F0 d (hierarchy.tree.inside_and_overhang): q by the tet's shape functions
+    (affine for linear, quadratic for quadratic tets) at the vertex's clamped coordinates, d its
+    rest overhang past the tet, F0 the deformation gradient of its level-0 tet.
 
     active: (T,) bool; x: (N, 3) vertex positions. Returns the positions and the active tet
     of each surface vertex.
@@ -103,7 +105,12 @@ def embedded_positions(tree, active, x):
     rows = np.arange(len(surface.vertices))
     level_used = np.argmax(active[surface.tet], axis=0)  # exactly one level is active on each path
     tet = surface.tet[level_used, rows]
-    bary = surface.bary[level_used, rows]
+    inside, overhang = inside_and_overhang(tree, surface.vertices, tet, surface.bary[level_used, rows])
     if tree.quadratic:
-        return np.einsum("mk,mkd->md", shape_values(bary), x[tree.tet_nodes[tet]]), tet
-    return np.einsum("mk,mkd->md", bary, x[tree.tet_vertices[tet]]), tet
+        q = np.einsum("mk,mkd->md", shape_values(inside), x[tree.tet_nodes[tet]])
+    else:
+        q = np.einsum("mk,mkd->md", inside, x[tree.tet_vertices[tet]])
+    root = surface.tet[0]
+    corners = x[tree.tet_vertices[root]]                                  # (M, 4, 3)
+    F0 = np.einsum("mdk,mkj->mdj", (corners[:, 1:] - corners[:, :1]).transpose(0, 2, 1), tree.tet_Dm_inv[root])
+    return q + np.einsum("mij,mj->mi", F0, overhang), tet

@@ -19,8 +19,8 @@ import taichi as ti
 from hierarchy.mesh import box_mesh, orient_positive
 from sim.materials import isotropic
 from sim.runner import Run
-from sim.scene import (Box, Levels, PlaneCollider, PointLoad, Scene, Simulation, SphereCollider, SurfacePressure,
-                       TetMesh)
+from sim.scene import (Box, BoxCollider, Levels, PlaneCollider, PointLoad, Scene, Simulation, Sphere, SphereCollider,
+                       SurfacePressure, TetMesh)
 
 G = 9.81
 MU = 0.5
@@ -84,6 +84,44 @@ def test_a_resting_block_pushes_on_the_ground_with_its_weight(block):
     assert np.all(np.abs(force[[0, 2]]) <= 1e-3 * weight), f"sideways force {force}"
     y = block.snapshot().x[:, 1]
     assert y.min() >= -1e-9, f"a node {-y.min():.2e} m inside the floor"
+
+
+# A voxelized ball whose drawn surface reaches half a voxel (2 cm) below its lowest voxels
+# (radius / pitch = 2: the bottom voxel layer's centres are inside, its lower face is not).
+OVERHANG_RADIUS, OVERHANG_PITCH = 0.08, 0.04
+
+
+@pytest.mark.parametrize("floor", ["plane", "box"])
+def test_a_voxelized_ball_rests_on_its_drawn_surface_not_on_its_voxels(floor):
+    """A stiff voxelized ball (quadratic, level 0) relaxed onto a floor, the ground plane or a
+    box's top face (to a residual of 3e-4: this contact has a floor near 1e-4, sim.contact):
+    the lowest point of its drawn (embedded) surface ends on the floor to 1 um (without the
+    surface's contact it would end 2 cm inside it, where the voxels stop), while its lowest
+    voxel nodes stay 2 cm above it (to 0.4 mm: the ball squashes a little where it rests), and
+    the floor carries its weight to 1 %."""
+    lift = 1e-3   # m, the drawn surface's lowest point above the floor at the start
+    ball = Sphere(radius=OVERHANG_RADIUS, center=(0.0, OVERHANG_RADIUS + lift, 0.0), pitch=OVERHANG_PITCH)
+    if floor == "plane":
+        simulation, colliders = Simulation(frames=1, ground_height=0.0, ground_friction=MU), ()
+    else:
+        simulation = Simulation(frames=1, ground_height=None)
+        colliders = (BoxCollider(name="table", motion=(0.0, -0.5, 0.0), half_size=(1.0, 0.5, 1.0), mu=MU),)
+    scene = Scene(name="overhang", geometry=ball, material=STIFF_DAMPED, simulation=simulation,
+                  levels=Levels(count=1, element="quadratic", mode="uniform"), colliders=colliders)
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    rest_positions, _, _ = run.surface()
+    overhang = run.tree.vertex_rest[:, 1].min() - rest_positions[:, 1].min()
+    assert overhang > 0.45 * OVERHANG_PITCH, f"the ball's surface reaches only {overhang:.4f} m below its voxels"
+    frame, result = run.solve_static(tol=3e-4, max_steps=50_000)
+    assert result.converged, result
+    positions, _, _ = run.surface()
+    assert abs(positions[:, 1].min()) <= 1e-6, f"the drawn surface's lowest point is at y = {positions[:, 1].min():.3g} m"
+    snap = run.snapshot()
+    lowest_node = snap.x[snap.vertex_used, 1].min()
+    assert abs(lowest_node - overhang) <= 0.01 * OVERHANG_PITCH, (lowest_node, overhang)
+    weight = float(run.sim.active.vertex_mass.to_numpy().sum()) * G
+    force = next(iter(frame.collider_forces.values()))
+    assert abs(force[1] + weight) <= 0.01 * weight, f"floor force {force} N, weight {weight:.4f} N"
 
 
 def rotation_z(angle):

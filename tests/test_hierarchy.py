@@ -23,7 +23,9 @@ import trimesh
 from hierarchy.mesh import MeshError, box_mesh, load_surface, orient_positive, voxelized_mesh, winding_number
 from hierarchy.quality import dihedral_angles, quality, signed_volumes, similarity_class_count, similarity_keys
 from hierarchy.refine import refine_red, unique_edges
-from hierarchy.tree import TET_FACES, barycentric, build_hierarchy, estimate_tet_count, face_keys, validate_tet_mesh
+from hierarchy.tree import (TET_FACES, barycentric, build_hierarchy, estimate_tet_count, face_keys, surface_samples,
+                            validate_tet_mesh)
+from sim.surface import embedded_positions
 
 ROUNDOFF_REL = 1e-12
 ROUNDOFF_ABS = 1e-12
@@ -541,6 +543,71 @@ def test_embedded_surface_reproduces_rest_positions(ball, icosphere):
     assert inside.sum() > 0.1 * len(inside)  # the test has points to check
     for level in range(ball.level_count):
         assert surface.bary[level][inside].min() >= -1e-12, level
+
+
+def test_surface_samples_cover_each_triangle_within_the_spacing():
+    """Every point of a triangle lies within `spacing` of a sample or a vertex (random points,
+    and the worst case of an n-fold grid: its cells' centroids, about 0.41 spacings away), and
+    every sample lies on the triangle. A triangle already as fine at the coarser spacing gets
+    none."""
+    vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.3, 0.8, 0.2]])
+    faces = np.array([[0, 1, 2]])
+    spacing = 0.1
+    samples = surface_samples(vertices, faces, spacing)
+    points = np.concatenate([vertices, samples])
+    rng = np.random.default_rng(3)
+    a, b = rng.random((2, 5000))
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    probes = vertices[0] + a[:, None] * (vertices[1] - vertices[0]) + b[:, None] * (vertices[2] - vertices[0])
+    nearest = np.linalg.norm(probes[:, None] - points[None], axis=2).min(axis=1)
+    assert nearest.max() <= spacing, nearest.max()
+    bary = barycentric(np.concatenate([samples, [[0.0, 0.0, 1.0]]])[:, None],   # a fourth corner off the plane
+                       np.concatenate([vertices, [[0.0, 0.0, 1.0]]])[None])[:, 0]
+    assert np.abs(bary[:-1, 3]).max() < 1e-12 and bary[:-1, :3].min() >= -1e-12
+    assert len(surface_samples(vertices, faces, spacing, previous=spacing)) == 0
+
+
+def test_contact_samples_are_where_the_surface_is(ball, icosphere):
+    """The contact samples: the surface vertices first, then levels in order, all on the unit
+    icosphere's triangles (radii between its chord sag and 1). They reach over 4 times as many
+    finest tets as the vertices alone (this mesh's triangles are larger than those tets). At
+    rest q + d is the sample, q's clamped coordinates in [0, 1], d = 0 for a sample inside its tet."""
+    surface = ball.surface
+    n = len(surface.vertices)
+    np.testing.assert_array_equal(surface.samples[:n], surface.vertices)
+    assert set(np.unique(surface.sample_level)) <= set(range(ball.level_count))
+    assert np.all(np.diff(surface.sample_level) >= 0)
+    for level in range(ball.level_count):
+        bary = surface.sample_bary[level]
+        assert bary.min() >= 0 and np.abs(bary.sum(axis=1) - 1).max() < 1e-12
+        q = np.einsum("pk,pkd->pd", bary, ball.vertex_rest[ball.tet_vertices[surface.sample_tet[level]]])
+        assert np.abs(q + surface.sample_overhang[level] - surface.samples).max() < 1e-12
+        raw = barycentric(surface.samples, ball.vertex_rest[ball.tet_vertices[surface.sample_tet[level]]])
+        inside = raw.min(axis=1) >= 0
+        assert np.abs(surface.sample_overhang[level][inside]).max() < 1e-12
+    # on the sphere: the icosphere's flat triangles lie within its chord sag of radius 1
+    radius = np.linalg.norm(surface.samples, axis=1)
+    assert radius.max() <= 1.0 + 1e-12 and radius.min() > 0.98
+    finest = ball.level_count - 1
+    holding = np.unique(surface.sample_tet[finest, surface.sample_level <= finest])
+    assert len(holding) > 4 * len(np.unique(surface.sample_tet[finest, :n]))
+
+
+@pytest.mark.parametrize("quadratic", [False, True])
+def test_the_embedded_surface_follows_affine_motions_exactly(icosphere, quadratic):
+    """An affine map of the nodes moves every embedded vertex by the same map, at every level,
+    also the vertices outside their tets (q + F0 d is exact for affine motions); a rotation
+    about an axis turns the drawn surface rigidly."""
+    vertices, tets, surface = voxelized_mesh(icosphere, pitch=0.3)
+    tree = build_hierarchy(vertices, tets, 2, surface_mesh=surface, quadratic=quadratic)
+    A = np.array([[1.1, 0.2, 0.0], [-0.1, 0.9, 0.1], [0.05, 0.0, 1.2]])
+    shift = np.array([0.3, -0.1, 2.0])
+    outside = barycentric(tree.surface.vertices, tree.vertex_rest[tree.tet_vertices[tree.surface.tet[1]]]).min(axis=1) < 0
+    assert outside.sum() > 10
+    for level in range(2):
+        moved, _ = embedded_positions(tree, tree.tet_level == level, tree.vertex_rest @ A.T + shift)
+        np.testing.assert_allclose(moved, tree.surface.vertices @ A.T + shift, atol=1e-12)
 
 
 def test_load_surface(icosphere, tmp_path):

@@ -47,6 +47,11 @@ GROUND_TOL = 1e-6      # m; the integrator clamps simulated vertices to the grou
 # quadratic trace): where that face touches the ground it may bow through it between its nodes.
 # Measured: 0.12 mm on the rubber ball's impact, with level-0 edges of about 0.1 m.
 HANGING_GROUND_TOL = 0.01   # of the mean level-0 edge length
+# A voxelized body rests on its drawn surface (sim.contact): voxel corners outside the mesh sink
+# into the ground, the drawn surface by what the contact's one-step lag lets it (measured: 0.003
+# mm on the rubber ball's impact at 2.2 m/s, 0.005 mm into ball_against_wall's wall, 0.15 mm in
+# mesh_drop's 3-level impact; level-0 edges of 8-10 cm).
+SURFACE_GROUND_TOL = 0.005   # of the mean level-0 edge length
 
 
 def scene_name(path):
@@ -64,6 +69,7 @@ class Frame:
     mass: np.ndarray         # (N,) kg, lumped on the active set
     active: np.ndarray       # (T,) bool
     strain: np.ndarray       # (T,) Green strain magnitude
+    surface_x: np.ndarray    # (M, 3) m, the visible surface's vertices
     surface_y_min: float     # lowest point of the visible surface, m
     probes: dict
 
@@ -89,7 +95,7 @@ def snapshot(run, dt):
     positions, _, _ = run.surface()
     return Frame(time=run.time, dt=dt, x=snap.x.astype(np.float64), needed=used | hanging,
                  dof=used & ~hanging, mass=run.sim.active.vertex_mass.to_numpy().astype(np.float64),
-                 active=snap.tet_active, strain=run.tet_strain_magnitude(),
+                 active=snap.tet_active, strain=run.tet_strain_magnitude(), surface_x=positions.astype(np.float64),
                  surface_y_min=float(np.min(positions[:, 1])), probes=run.probe_displacements())
 
 
@@ -167,7 +173,11 @@ def test_scene_stays_healthy(trajectories, path):
             moved = np.abs(frame.x[held] - tree.vertex_rest[held]).max()
             assert moved <= FIXED_TOL, f"frame {k}: a fixed vertex moved by {moved:.3g} m"
         ground = t.scene.simulation.ground_height
-        if ground is not None:
+        if ground is not None and tree.surface is not None:
+            sag = SURFACE_GROUND_TOL * level0_edge_length(tree)
+            assert frame.surface_y_min >= ground - sag, (
+                f"frame {k}: the drawn surface sank to y = {frame.surface_y_min:.4g} m below the ground")
+        elif ground is not None:
             lowest = frame.x[frame.dof, 1].min()
             assert lowest >= ground - GROUND_TOL, f"frame {k}: a vertex sank to y = {lowest:.4g} m below the ground"
             hanging = frame.needed & ~frame.dof
@@ -250,13 +260,13 @@ def check_rubber_ball(t):
     lowest = int(np.argmin(heights))
     assert lowest < len(t.frames) - 1 and heights[-1] - heights[lowest] > 0.01, (
         f"no rebound: centre of mass heights per frame {np.round(heights, 4)} m")
-    # The visible surface is embedded in the voxels and at rest already reaches below the lowest
-    # voxel vertex (the voxels do not cover the sphere); it may go that far below the ground, no more.
-    overhang = t.rest.x[t.rest.needed, 1].min() - t.rest.surface_y_min
+    # The drawn surface, not the voxels, is what meets the ground (sim.contact): it touches it
+    # (within the tolerance that test_scene_stays_healthy allows it below).
     ground = t.scene.simulation.ground_height
     deepest = min(frame.surface_y_min for frame in t.frames)
-    assert deepest >= ground - overhang - 1e-3, (
-        f"the visible surface reached y = {deepest:.4f} m; its rest overhang below the voxels is {overhang:.4f} m")
+    print(f"rubber_ball: the drawn surface's lowest point {1e3 * (deepest - ground):.3f} mm from the ground")
+    assert deepest <= ground + SURFACE_GROUND_TOL * level0_edge_length(t.run.tree), (
+        f"the drawn surface never came down to the ground: lowest y = {deepest:.4f} m")
 
 
 def check_mesh_drop(t):
@@ -304,11 +314,14 @@ def check_indentation(t):
 
 
 def check_ball_against_wall(t):
-    """The ball flies at the wall, stops short of it (no node ever inside) and comes back."""
+    """The ball flies at the wall, meets it with its drawn surface (which never goes further in
+    than the ground's tolerance allows, test_scene_stays_healthy; the voxels it is embedded in
+    do, where they reach past it) and comes back."""
     wall = t.scene.colliders[0]
-    for k, frame in enumerate(t.frames, start=1):
-        depth = wall.depth(frame.x[frame.dof], frame.time)   # > 0: inside the box by that much
-        assert depth.max() <= 1e-6, f"frame {k}: a node {depth.max():.2e} m inside the wall"
+    sag = SURFACE_GROUND_TOL * level0_edge_length(t.run.tree)
+    deepest = max(wall.depth(frame.surface_x, frame.time).max() for frame in t.frames)   # > 0: inside
+    print(f"ball_against_wall: the drawn surface {1e3 * deepest:.3f} mm into the wall at most")
+    assert -sag <= deepest <= sag, f"the drawn surface went {deepest:.2e} m into the wall (negative: never reached it)"
     x = np.array([t.com(frame)[0] for frame in t.frames])
     turn = int(np.argmax(x))
     assert 0 < turn < len(x) - 1 and x[-1] < x[turn] - 1e-3, f"no bounce off the wall: centre of mass x {np.round(x, 4)} m"

@@ -5,6 +5,7 @@ An element class provides:
   name, node_count;
   tet_nodes: a (T,) vector field of node_count vertex ids per tet (its nodes, in its order);
   mass_fraction(j): the share of the tet's mass lumped on node j (a ti.func, compile-time);
+  shape_values(l): the node_count shape function values at barycentric coordinates l;
   strain(t): Voigt Green strain of tet t at the state's positions (what the level
       selection condition sees);
   strain_and_forces(t, k, node_force): tet t's strain into state.tet_strain[t] and its

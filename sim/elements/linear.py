@@ -21,6 +21,11 @@ class LinearTet:
         return 0.25
 
     @ti.func
+    def shape_values(self, l):
+        """(4,) N_a at barycentric coordinates l: the coordinates themselves."""
+        return l
+
+    @ti.func
     def strain(self, t):
         """Voigt Green strain of tet t at the current positions."""
         x, n = ti.static(self.state.x, self.model.tet_vertices)

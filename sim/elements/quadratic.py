@@ -35,6 +35,17 @@ class QuadraticTet:
         return ti.select(j < 4, CORNER_MASS_FRACTION, EDGE_MASS_FRACTION)
 
     @ti.func
+    def shape_values(self, l):
+        """(10,) N_a at barycentric coordinates l (a 4-vector): l_c (2 l_c - 1) at the corners,
+        4 l_i l_j at the edge nodes (sim.elements.shape.shape_values, in numpy)."""
+        N = ti.Vector.zero(float, 10)
+        for c in ti.static(range(4)):
+            N[c] = l[c] * (2.0 * l[c] - 1.0)
+        for k in ti.static(range(6)):
+            N[4 + k] = 4.0 * l[EDGES[k][0]] * l[EDGES[k][1]]
+        return N
+
+    @ti.func
     def _quadrature_point(self, q):
         """Barycentric coordinates of quadrature point q: A on corner q, B elsewhere."""
         l = ti.Vector.zero(float, 4)
