@@ -86,7 +86,7 @@ def test_a_resting_block_pushes_on_the_ground_with_its_weight(block):
     assert y.min() >= -1e-9, f"a node {-y.min():.2e} m inside the floor"
 
 
-# A voxelized ball whose drawn surface reaches half a voxel (2 cm) below its lowest voxels
+# A voxelized ball whose drawn surface reaches about half a voxel (19 mm) below its lowest voxels
 # (radius / pitch = 2: the bottom voxel layer's centres are inside, its lower face is not).
 OVERHANG_RADIUS, OVERHANG_PITCH = 0.08, 0.04
 
@@ -96,8 +96,8 @@ def test_a_voxelized_ball_rests_on_its_drawn_surface_not_on_its_voxels(floor):
     """A stiff voxelized ball (quadratic, level 0) relaxed onto a floor, the ground plane or a
     box's top face (to a residual of 3e-4: this contact has a floor near 1e-4, sim.contact):
     the lowest point of its drawn (embedded) surface ends on the floor to 1 um (without the
-    surface's contact it would end 2 cm inside it, where the voxels stop), while its lowest
-    voxel nodes stay 2 cm above it (to 0.4 mm: the ball squashes a little where it rests), and
+    surface's contact it would end 19 mm inside it, where the voxels stop), while its lowest
+    voxel nodes stay 19 mm above it (to 0.4 mm: the ball squashes a little where it rests), and
     the floor carries its weight to 1 %."""
     lift = 1e-3   # m, the drawn surface's lowest point above the floor at the start
     ball = Sphere(radius=OVERHANG_RADIUS, center=(0.0, OVERHANG_RADIUS + lift, 0.0), pitch=OVERHANG_PITCH)
