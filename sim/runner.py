@@ -105,7 +105,9 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     size = float(np.ptp(tree.vertex_rest, axis=0).max())
     check_start_clear(colliders, tree.vertex_rest[~fixed], field_names, size)
     if tree.surface is not None:   # it keeps the nodes off colliders (sim.contact): it must start clear too
-        check_start_clear(colliders, tree.surface.samples, field_names, size, what="surface points (contact samples)")
+        # as fixed vertices may lie inside colliders, so may samples whose level-0 tet is all fixed
+        samples = tree.surface.samples[~np.all(fixed[tree.tet_vertices[tree.surface.sample_tet[0]]], axis=1)]
+        check_start_clear(colliders, samples, field_names, size, what="surface points (contact samples)")
     if cache_dir == DEFAULT_CACHE:
         cache_dir = default_cache_dir()
     pre = precompute_levels(tree, materials.fine_C, materials.fine_D, linear_tol=scene.levels.linear_tol,

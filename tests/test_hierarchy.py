@@ -546,10 +546,9 @@ def test_embedded_surface_reproduces_rest_positions(ball, icosphere):
 
 
 def test_surface_samples_cover_each_triangle_within_the_spacing():
-    """Every point of a triangle lies within `spacing` of a sample or a vertex (random points,
-    and the worst case of an n-fold grid: its cells' centroids, about 0.41 spacings away), and
-    every sample lies on the triangle. A triangle already as fine at the coarser spacing gets
-    none."""
+    """Every point of a triangle lies within 0.6 spacings of a sample or a vertex (5000 random
+    points: 0.52 measured; samples twice as far apart give 0.96), and every sample lies on the
+    triangle. A triangle already as fine at the coarser spacing gets none."""
     vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.3, 0.8, 0.2]])
     faces = np.array([[0, 1, 2]])
     spacing = 0.1
@@ -561,7 +560,7 @@ def test_surface_samples_cover_each_triangle_within_the_spacing():
     a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
     probes = vertices[0] + a[:, None] * (vertices[1] - vertices[0]) + b[:, None] * (vertices[2] - vertices[0])
     nearest = np.linalg.norm(probes[:, None] - points[None], axis=2).min(axis=1)
-    assert nearest.max() <= spacing, nearest.max()
+    assert nearest.max() <= 0.6 * spacing, nearest.max()
     bary = barycentric(np.concatenate([samples, [[0.0, 0.0, 1.0]]])[:, None],   # a fourth corner off the plane
                        np.concatenate([vertices, [[0.0, 0.0, 1.0]]])[None])[:, 0]
     assert np.abs(bary[:-1, 3]).max() < 1e-12 and bary[:-1, :3].min() >= -1e-12
@@ -596,9 +595,9 @@ def test_contact_samples_are_where_the_surface_is(ball, icosphere):
 
 @pytest.mark.parametrize("quadratic", [False, True])
 def test_the_embedded_surface_follows_affine_motions_exactly(icosphere, quadratic):
-    """An affine map of the nodes moves every embedded vertex by the same map, at every level,
-    also the vertices outside their tets (q + F0 d is exact for affine motions); a rotation
-    about an axis turns the drawn surface rigidly."""
+    """An affine map of the nodes (a general one: stretch, shear and turn) moves every embedded
+    vertex by the same map to 1e-12, at every level, also the vertices outside their tets
+    (q + F0 d is exact for affine motions)."""
     vertices, tets, surface = voxelized_mesh(icosphere, pitch=0.3)
     tree = build_hierarchy(vertices, tets, 2, surface_mesh=surface, quadratic=quadratic)
     A = np.array([[1.1, 0.2, 0.0], [-0.1, 0.9, 0.1], [0.05, 0.0, 1.2]])

@@ -314,9 +314,9 @@ def check_indentation(t):
 
 
 def check_ball_against_wall(t):
-    """The ball flies at the wall, meets it with its drawn surface (which never goes further in
-    than the ground's tolerance allows, test_scene_stays_healthy; the voxels it is embedded in
-    do, where they reach past it) and comes back."""
+    """The ball flies at the wall, meets it with its drawn surface, which goes no further in
+    than SURFACE_GROUND_TOL (the voxels it is embedded in may, where they reach past it), and
+    comes back."""
     wall = t.scene.colliders[0]
     sag = SURFACE_GROUND_TOL * level0_edge_length(t.run.tree)
     deepest = max(wall.depth(frame.surface_x, frame.time).max() for frame in t.frames)   # > 0: inside
