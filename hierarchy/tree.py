@@ -36,10 +36,11 @@ class EmbeddedSurface:
     tet: (L, M) the tet of each level that holds each vertex;
     bary: (L, M, 4) its barycentric coordinates there (may stray slightly
     outside [0, 1] for points just outside the voxel hull);
-    samples: (P, 3) m, points covering the surface for contact (sim.contact), the vertices
-    first; sample_level (P,): the level whose tets they are dense enough for (embed_surface);
+    samples: (P, 3) m, points covering the surface for contact (sim.contact), the M vertices
+    first (tet and bary are their columns of sample_tet and the unclamped coordinates);
+    sample_level (P,): the level whose tets they are dense enough for (embed_surface);
     sample_tet (L, P): the tet of each level that holds each; sample_bary (L, P, 4),
-    sample_overhang (L, P, 3) m: where they are there (inside_and_overhang).
+    sample_overhang (L, P, 3) m: how they follow it (inside_and_overhang).
     """
     vertices: np.ndarray
     faces: np.ndarray
@@ -361,18 +362,19 @@ def barycentric(points, corners):
 def embed_surface(tree, surface_vertices, surface_faces, candidates=16):
     """The surface mesh's vertices and its contact samples, each located in one tet per level.
     The samples of level l are surface_samples at level l's mean edge length (and at level 0 the
-    vertices): where the active tets are of level l, contact uses the samples of levels <= l."""
+    vertices): where the active tets are of level l, contact uses the samples of levels <= l.
+    The vertices are the first samples, so they are located once."""
     vertices = np.asarray(surface_vertices, dtype=np.float64)
     faces = np.asarray(surface_faces, dtype=np.int32)
     level0 = tree.vertex_rest[tree.level_tets(0)]
     edge = np.linalg.norm(level0[:, TET_EDGES[:, 0]] - level0[:, TET_EDGES[:, 1]], axis=2).mean()
-    per_level = [surface_samples(vertices, faces, edge / 2 ** level, previous=2.0 * edge / 2 ** level if level else np.inf)
-                 for level in range(tree.level_count)]
+    per_level = [surface_samples(vertices, faces, edge / 2 ** level) for level in range(tree.level_count)]
     per_level[0] = np.concatenate([vertices, per_level[0]])
     samples = np.concatenate(per_level)
     sample_level = np.repeat(np.arange(tree.level_count), [len(p) for p in per_level]).astype(np.int32)
     sample_tet, sample_bary = locate_points(tree, samples, candidates)
-    return EmbeddedSurface(vertices, faces, *locate_points(tree, vertices, candidates), samples, sample_level,
+    m = len(vertices)
+    return EmbeddedSurface(vertices, faces, sample_tet[:, :m], sample_bary[:, :m], samples, sample_level,
                            sample_tet, *inside_and_overhang(tree, samples, sample_tet, sample_bary))
 
 
@@ -414,16 +416,15 @@ def locate_points(tree, points, candidates=16):
     return np.stack(tets_per_level), np.stack(bary_per_level)
 
 
-def surface_samples(vertices, faces, spacing, previous=np.inf):
+def surface_samples(vertices, faces, spacing):
     """Points (P, 3) on a triangle mesh's triangles, no further than about ``spacing`` (m)
     apart, its vertices left out: on each triangle whose longest edge is n > 1 spacings, the
-    points of the n-fold subdivision of its barycentric grid other than its corners, unless
-    it was already as fine at ``previous`` spacing (points on an edge shared by two triangles
-    come twice; the contact does not mind)."""
+    points of the n-fold subdivision of its barycentric grid other than its corners (points on
+    an edge shared by two triangles come twice, and a finer level's grid repeats a coarser
+    one's where n doubled; the contact does not mind)."""
     triangles = vertices[faces]                                                   # (F, 3, 3)
     longest = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(axis=1)
     divisions = np.maximum(np.ceil(longest / spacing).astype(int), 1)
-    divisions[divisions == np.maximum(np.ceil(longest / previous).astype(int), 1)] = 1   # no finer than before
     points = [np.zeros((0, 3))]
     for n in np.unique(divisions[divisions > 1]):
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")

@@ -6,7 +6,7 @@ shares their vertices: the triangle mesh is closed, without T-junctions.
 """
 import numpy as np
 
-from hierarchy.tree import TET_FACES, inside_and_overhang
+from hierarchy.tree import TET_FACES
 from sim.elements.shape import shape_values
 
 
@@ -102,10 +102,10 @@ def embedded_positions(tree, active, x):
     of each surface vertex.
     """
     surface = tree.surface
-    rows = np.arange(len(surface.vertices))
+    rows = np.arange(len(surface.vertices))   # the vertices are the first samples
     level_used = np.argmax(active[surface.tet], axis=0)  # exactly one level is active on each path
     tet = surface.tet[level_used, rows]
-    inside, overhang = inside_and_overhang(tree, surface.vertices, tet, surface.bary[level_used, rows])
+    inside, overhang = surface.sample_bary[level_used, rows], surface.sample_overhang[level_used, rows]
     if tree.quadratic:
         q = np.einsum("mk,mkd->md", shape_values(inside), x[tree.tet_nodes[tet]])
     else:

@@ -548,7 +548,7 @@ def test_embedded_surface_reproduces_rest_positions(ball, icosphere):
 def test_surface_samples_cover_each_triangle_within_the_spacing():
     """Every point of a triangle lies within 0.6 spacings of a sample or a vertex (5000 random
     points: 0.52 measured; samples twice as far apart give 0.96), and every sample lies on the
-    triangle. A triangle already as fine at the coarser spacing gets none."""
+    triangle. A triangle shorter than the spacing gets none (its corners are vertices)."""
     vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.3, 0.8, 0.2]])
     faces = np.array([[0, 1, 2]])
     spacing = 0.1
@@ -564,7 +564,7 @@ def test_surface_samples_cover_each_triangle_within_the_spacing():
     bary = barycentric(np.concatenate([samples, [[0.0, 0.0, 1.0]]])[:, None],   # a fourth corner off the plane
                        np.concatenate([vertices, [[0.0, 0.0, 1.0]]])[None])[:, 0]
     assert np.abs(bary[:-1, 3]).max() < 1e-12 and bary[:-1, :3].min() >= -1e-12
-    assert len(surface_samples(vertices, faces, spacing, previous=spacing)) == 0
+    assert len(surface_samples(vertices, faces, 1.5)) == 0   # shorter than the spacing: its corners do
 
 
 def test_contact_samples_are_where_the_surface_is(ball, icosphere):
