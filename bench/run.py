@@ -9,7 +9,8 @@ against uniform runs of both element orders, every tip measured against a conver
 Settings (issue 16): "small", the stiff cantilever (E = 2e7 Pa, root strain 0.6 %) with the
 scene's 2 cubes across the height at level 0; "small_coarse_base", the same beam with one cube
 across, where uniform quadratic level 0 is too coarse and adaptivity has to work; "large", the
-soft beam (E = 5e5 Pa, root strain 24 %) on the scene's mesh.
+soft beam (E = 5e5 Pa, root strain 24 %) on the scene's mesh; "large_coarse_base", the soft
+beam with one cube across.
 
 Every run starts at rest, is damped near critically for the first bending mode (velocity
 damping 2 omega_1, beam theory) and settles under gravity over two bending periods. Its tip:
@@ -18,7 +19,7 @@ the tip probe's mean vertical displacement over the last fifth of the window. Re
   (tests/fem_reference.py, scikit-fem) at the observed rate, with the spread of the pairwise
   extrapolations at rate 2 (the clamped edges cap the rate near 2);
 - large (where the linear static answer does not hold): Richardson over its own settled
-  uniform quadratic runs, levels 0-2.
+  uniform quadratic runs, levels 0-2; large_coarse_base shares it (the same beam).
 The first bending frequency is fitted to undamped tip oscillations of the uniform quadratic
 runs and compared with the converged modal value (scikit-fem's generalized eigenproblem).
 
@@ -46,14 +47,14 @@ import elements  # noqa: E402  (static_tips, richardson)
 
 # setting -> (material setting of bench/cases.py, level-0 cubes along x, y, z of the same beam)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
-                  "large": ("large", (8, 2, 2))}
+                  "large": ("large", (8, 2, 2)), "large_coarse_base": ("large", (4, 1, 1))}
 TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
 # Repeated runs of one configuration on this shared machine differ by up to 20-30 % in cost (each
 # timing is taken once, the runs one after another): a ratio this close to a goal decides nothing.
 NOISE = 0.2
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
-            settings=("small_coarse_base", "small", "large"),
+            settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base
             recovery_tols=(0.2, 0.1, 0.05), max_levels=(1, 2),
             # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
             # mesh has 140k nodes: minutes in the sparse solver)
@@ -176,9 +177,11 @@ def monotone(q):
     return len(q) >= 3 and (q[1] - q[0]) * (q[2] - q[1]) > 0 and (q[-1] - q[-2]) * (q[-2] - q[-3]) > 0
 
 
-def measure(setting, cfg):
+def measure(setting, cfg, same_beam=None):
     """One setting's runs and reference. The small settings' reference is the converged static
-    tip; "large"'s is Richardson over its own settled uniform quadratic runs."""
+    tip; "large"'s is Richardson over its own settled uniform quadratic runs, and a coarse base
+    of the large beam takes that of ``same_beam`` (the measured "large" setting: the same beam
+    on the scene's finer mesh) when given."""
     material, cells = SETTINGS_BENCH[setting]
     count = cfg["count"]
     theory = scene_for(setting, "quadratic", "uniform", count, 0)[1]
@@ -204,6 +207,11 @@ def measure(setting, cfg):
         out.update(reference_kind="converged static tip: Richardson over uniform quadratic static solutions "
                                   f"L0-L{len(static) - 1}", static_quadratic_tips_m=static,
                    reference_spread=max(abs(p / reference - 1.0) for p in pairs))
+    elif same_beam is not None:
+        reference, rate = same_beam["reference_tip_m"], same_beam["richardson_rate"]
+        out.update(reference_kind=f"the same beam's reference on {same_beam['cells'][1]} cubes across ("
+                                  + same_beam["reference_kind"] + ")", rate_observed=same_beam["rate_observed"],
+                   reference_spread=same_beam["reference_spread"])
     else:
         dynamic = [rows[f"uniform quadratic L{L}"]["tip_m"] for L in range(count)]
         # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
@@ -643,7 +651,9 @@ def plot(result, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     settings = list(result["settings"])
-    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 5), squeeze=False)
+    columns = min(len(settings), 2)
+    rows_of_plots = -(-len(settings) // columns)
+    fig, axes = plt.subplots(rows_of_plots, columns, figsize=(6 * columns, 5 * rows_of_plots), squeeze=False)
     styles = {"uniform linear": ("tab:red", "s"), "uniform quadratic": ("tab:blue", "o"),
               "adaptive": ("tab:green", "^")}
     for ax, setting in zip(axes.ravel(), settings):
@@ -666,6 +676,8 @@ def plot(result, path):
         res = result["settings"][setting]
         ax.set_title(f"{setting}: E {res['E']:g} Pa, {res['cells'][1]} cube(s) across at level 0", fontsize=9)
         ax.legend(fontsize=8, title="lines: Pareto fronts", title_fontsize=7)
+    for ax in axes.ravel()[len(settings):]:
+        ax.set_visible(False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -720,7 +732,8 @@ def main(argv=None):
         save("overhead")
     if "accuracy" in sections:
         for setting in cfg["settings"]:
-            result["settings"][setting] = measure(setting, cfg)
+            same_beam = result["settings"].get("large") if setting == "large_coarse_base" else None
+            result["settings"][setting] = measure(setting, cfg, same_beam)
             save(f"accuracy {setting}")
     if "frequency" in sections:
         result["frequency"] = frequency(cfg)

@@ -253,8 +253,11 @@ class Levels:
         (where the range is unbounded, of recovery_tol times the body's energy RMS strain);
     hysteresis: paper 5 (i), the parent's strain must lie within this fraction of its range to coarsen;
     recovery_tol: refine where a tet's recovery (Zienkiewicz-Zhu) error estimate, the RMS over its
-        corners of the recovered nodal strain minus its own in its C's energy norm, exceeds this
-        fraction of the body's energy RMS strain (DESIGN.md 6.3); None: off;
+        nodes of the recovered nodal strain minus its own in its C's energy norm, exceeds this
+        fraction of the body's energy RMS strain, a level-l tet's by 8^(l/2) times that (the error
+        is extensive: a child holds 1/8 of its parent's volume; DESIGN.md 6.3); None: off.
+        0.2: the cheapest that keeps the coarse-base bench cantilever within 2 % of its converged
+        tip (bench/results.md);
     recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
     switch_interval: steps between level-switching passes (strains change little in one step).
@@ -268,7 +271,7 @@ class Levels:
     linear_tol: float = 0.05
     coarsen_tol: float = 0.25
     hysteresis: float = 0.7
-    recovery_tol: float | None = 0.1
+    recovery_tol: float | None = 0.2
     recovery_floor: float = 1e-3
     precompute_samples: int = 24
     switch_interval: int = 8

@@ -299,7 +299,14 @@ class LevelSwitcher:
         its nodes of the recovered strain minus its own there (its constant strain e at the
         corners, linear; its own field at its 10 nodes, quadratic), in the energy norm of its
         C divided by lambda_max(C), the same units as strain_scale. k: t's active slot, whose
-        own strains this pass's recovery left in own_node_strain; -1 (a parent): computed here."""
+        own strains this pass's recovery left in own_node_strain; -1 (a parent): computed here.
+
+        Extensive, as Zienkiewicz and Zhu's element error is: the squared error times the tet's
+        volume is compared with the squared threshold times its level-0 ancestor's volume (a
+        child has 1/8 of its parent's), so each level-l tet may carry 8^-l of a level-0 tet's
+        share of the error. Measured per unit volume instead, the error at the clamped edges'
+        singularity never shrinks under refinement and drove those tets to the finest level,
+        whose time step then set the whole body's (bench/results.md, issue 15)."""
         row = self.model.tet_constants[t]
         C = self.model.constants_C[row]
         per = ti.static(self.element.node_count)
@@ -323,7 +330,8 @@ class LevelSwitcher:
                         own = self.element.corner_strain(F0, F1, F2, F3, j)
                 d = self.node_strain[i] / self.node_weight[i] - own
                 error += d.dot(C @ d) / per
-        return error <= threshold * threshold * self.model.constants_stiffness[row]
+        share = 8.0 ** self.model.tet_level[t]   # the level-0 ancestor's volume over t's
+        return error <= threshold * threshold * self.model.constants_stiffness[row] * share
 
     # ------------------------------------------------------------ marks
     @ti.kernel

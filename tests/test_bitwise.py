@@ -1,12 +1,14 @@
 """Runs repeat bitwise: the default cantilever against a recorded reference, and after ``reset``.
 
 The reference (tests/data/cantilever_30_frames.npz) runs the linear elements that were the
-default before issue 13; it was recorded before the ``sim/`` restructuring (issue 12),
-again after the momentum correction of switches (issue 15) and after the like-with-like
-level selection condition (issue 14: the homogeneous cantilever's ranges are unbounded,
-so only the recovery indicator refines it) and the energy-norm recovery indicator (issue 15), and when the step after a switching
-pass took the dt of the finer level it may have made (issue 16's batched steps), and when frames
-were split into equal steps (issue 18: a short last step a frame pumped the highest modes). It must keep coming out bitwise: a change that
+default before issue 13. It was recorded before the ``sim/`` restructuring (issue 12), and
+again after: the momentum correction of switches (issue 15); the like-with-like level
+selection condition (issue 14: the homogeneous cantilever's ranges are unbounded, so only the
+recovery indicator refines it); the energy-norm recovery indicator (issue 15); the step after
+a switching pass taking the dt of the finer level it may have made (issue 16's batched
+steps); frames split into equal steps (issue 18: a short last step a frame pumped the highest
+modes); the extensive recovery estimate (a level-l tet held to 8^-l of a level-0 tet's squared
+error) with its default tolerance 0.2 (issue 15). It must keep coming out bitwise: a change that
 alters any result of the linear path shows up here. Bitwise holds for one build on one
 processor (Taichi compiles with fast math for the host's instruction set), so on another
 processor the run is compared with a tolerance instead, and the test says so. Regenerate
