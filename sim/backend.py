@@ -8,6 +8,32 @@ import sys
 OFFLINE_CACHE_BYTES = int(os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", 2 ** 30))   # an int32 in Taichi
 
 
+def lighten_kernel_debug_info():
+    """Makes the source position Taichi records for each statement of a kernel it builds cheap.
+
+    Taichi 1.7 formats, for every statement of every kernel it materializes, an excerpt of the
+    source with a caret line under the statement, through textwrap, to have it ready for an
+    error message; it does so even when the kernel then loads from the offline cache. Measured
+    here on the bench's stiff cantilever (3 levels, adaptive quadratic, kernels cached): 27 of
+    the 41 s its Run took to set up, 13.5 s with this. The position keeps the file, the line, the
+    function and the source line, without the caret. It is not part of the kernels' cache keys
+    (a kernel whose lines moved loads from the cache), so cached kernels still load. Done once,
+    on importing ``sim``; a Taichi without this hook is left alone."""
+    try:
+        from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
+    except ImportError:
+        return False
+    if not hasattr(ASTTransformerContext, "get_pos_info"):
+        return False
+
+    def position(context, node):
+        line = node.lineno + context.lineno_offset
+        return (f'File "{context.file}", line {line}, in {context.func.func.__name__}:\n'
+                f"{context.src[node.lineno - 1]}\n")
+    ASTTransformerContext.get_pos_info = position
+    return True
+
+
 def init_taichi(arch="cpu", precision="f32", deterministic=False):
     """ti.init on the requested backend; the CPU, with a note on stderr, when it is not available.
 

@@ -315,3 +315,31 @@ def test_real_world_surface_meshes(tmp_cwd, capsys):
     scaled = main.apply_overrides(main.load_scene(MESH_DROP), main.parse_args(
         [MESH_DROP, "--pitch", "0.05", "--mesh", str(tmp_cwd / "sphere_mm.obj"), "--mesh-scale", "0.01"]))
     assert sim.body.build_tree(scaled, log=notes.append).level_tet_count[0] == tets_right
+
+
+BROKEN_KERNEL = '''\
+import sim  # noqa: F401  (lightens Taichi's source positions)
+import taichi as ti
+from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
+print("positions from", ASTTransformerContext.get_pos_info.__module__)
+ti.init(arch=ti.cpu, log_level=ti.WARN, offline_cache=False)
+@ti.kernel
+def broken() -> ti.i32:
+    a = 1
+    return a + undefined_name_in_a_kernel
+broken()
+'''
+
+
+def test_a_kernel_that_fails_to_build_still_names_its_file_and_line(tmp_path):
+    """sim.backend.lighten_kernel_debug_info replaces the source excerpt Taichi formats for
+    every kernel statement (most of a cached run's set-up time) with a plain one: a kernel
+    error must still name the file, the line, the function and show the source line."""
+    script = tmp_path / "broken_kernel.py"
+    script.write_text(BROKEN_KERNEL)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert "positions from sim.backend" in done.stdout, "the light positions are installed on importing sim"
+    assert f'File "{script}", line 9, in broken:' in done.stderr, done.stderr
+    assert "return a + undefined_name_in_a_kernel" in done.stderr
+    assert 'Name "undefined_name_in_a_kernel" is not defined' in done.stderr
