@@ -49,11 +49,12 @@ import elements  # noqa: E402  (static_tips, richardson)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
                   "large": ("large", (8, 2, 2)), "large_coarse_base": ("large", (4, 1, 1))}
 TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
-# Repeated runs of one configuration on this shared machine differ by up to 20-30 % in cost (each
-# timing is taken once, the runs one after another): a ratio this close to a goal decides nothing.
+# Repeated runs of one configuration on this shared machine differ by up to 20-30 % in cost (the
+# runs go one after another; a short window's cost is the median of a few timings in a row, which
+# a spike of load does not move but a slow drift does): a ratio this close to a goal decides nothing.
 NOISE = 0.2
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
-FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
+FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, timing_wall_s=3.0,
             settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base
             recovery_tols=(0.2, 0.1, 0.05), max_levels=(1, 2),
             # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
@@ -65,7 +66,7 @@ FULL = dict(name="full", count=3, window_periods=2.0, samples=200,
             overhead_blocks=9, overhead_steps=2000,
             real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
             worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5))
-QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10,
+QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10, timings=2, timing_wall_s=1.0,
              settings=("small_coarse_base",), recovery_tols=(0.1,), max_levels=(1,),
              static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
              frequency=dict(setting="small_coarse_base", levels=(0,), periods=1.0, modal_levels=(0, 1)),
@@ -117,14 +118,44 @@ def runs_of(setting, cfg):
     return out
 
 
-def simulate(scene, window, samples, count):
+def simulate(scene, window, samples, count, timing_wall_s=0.0, timings=1):
     """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime; returns its
-    measurements. The wall clock runs only while the body steps, not while samples are read."""
+    measurements. The wall clock runs only while the body steps, not while samples are read.
+    A run whose window took under ``timing_wall_s`` is stepped again from its start (reset,
+    the same chunks, nothing read) until it has ``timings`` timings or they add up to that
+    much: its cost is their median, so that a short run's figure does not hang on one spike of
+    this shared machine's load (the long ones average over theirs)."""
     common.fresh_taichi()
     run = common.make_run(scene)
     sim = run.sim
     rebuilds_at_start = sim.rebuild_count   # those of the set-up and warm-up
     tips, counts, times, tip_series = [], [], [], []
+
+    def read_sample():
+        counts.append(sim.active.level_active_count.to_numpy()[:count].copy())
+        tip = -run.probe_displacements()["tip"][1]
+        times.append(run.time)
+        tip_series.append(tip)
+        if run.time >= 0.8 * window - 1e-12:
+            tips.append(tip)
+    wall = step_window(run, window, samples, read_sample)
+    counts = np.array(counts, dtype=float)
+    simulated, steps, rebuilds = run.time, run.step_count, int(sim.rebuild_count - rebuilds_at_start)
+    switch_share = share(common.switching_seconds(sim), wall)
+    walls = [wall]
+    while len(walls) < timings and sum(walls) < timing_wall_s:
+        run.reset()
+        walls.append(step_window(run, window, samples))
+    return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=simulated, steps=steps,
+                wall_per_simulated_s=float(np.median(walls)) / simulated, timings_wall_s=walls,
+                switch_share=switch_share, rebuilds=rebuilds, mean_active_per_level=counts.mean(axis=0).tolist(),
+                mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
+                series=dict(t=times, tip_m=tip_series))
+
+
+def step_window(run, window, samples, read_sample=None):
+    """Steps ``run`` to ``window`` s in ``samples`` equal chunks, calling read_sample after each
+    (off the clock); returns the wall seconds of the steps."""
     wall = 0.0
     for k in range(1, samples + 1):
         common.sync()
@@ -132,18 +163,9 @@ def simulate(scene, window, samples, count):
         run.advance_to(window * k / samples)
         common.sync()
         wall += time.perf_counter() - began
-        counts.append(sim.active.level_active_count.to_numpy()[:count].copy())
-        tip = -run.probe_displacements()["tip"][1]
-        times.append(run.time)
-        tip_series.append(tip)
-        if run.time >= 0.8 * window - 1e-12:
-            tips.append(tip)
-    counts = np.array(counts, dtype=float)
-    return dict(tip_m=float(np.mean(tips)), wall_s=wall, simulated_s=run.time, steps=run.step_count,
-                wall_per_simulated_s=wall / run.time, switch_share=share(common.switching_seconds(sim), wall),
-                rebuilds=int(sim.rebuild_count - rebuilds_at_start), mean_active_per_level=counts.mean(axis=0).tolist(),
-                mean_active=float(counts.sum(axis=1).mean()), final_active_per_level=counts[-1].tolist(),
-                series=dict(t=times, tip_m=tip_series))
+        if read_sample is not None:
+            read_sample()
+    return wall
 
 
 def share(seconds, wall):
@@ -189,7 +211,7 @@ def measure(setting, cfg, same_beam=None):
     rows = {}
     for name, scene in runs_of(setting, cfg).items():
         t0 = time.perf_counter()
-        rows[name] = simulate(scene, window, cfg["samples"], count)
+        rows[name] = simulate(scene, window, cfg["samples"], count, cfg["timing_wall_s"], cfg["timings"])
         r = rows[name]
         log(f"{setting} {name}: tip {1e3 * r['tip_m']:.4f} mm, {r['wall_per_simulated_s']:.3f} s per "
             f"simulated s, mean active {r['mean_active']:.0f}, switching {share_text(r['switch_share'])} "
@@ -541,6 +563,12 @@ def ratio_text(v):
     return "-" if v is None else f"{v:.2f}x"
 
 
+def repeats_text(cfg):
+    if cfg.get("timings", 1) <= 1:
+        return ""
+    return f" (a window under {cfg['timing_wall_s']:g} s: the median of up to {cfg['timings']} timings in a row)"
+
+
 def write_markdown(result, path):
     m = result["machine"]
     lines = ["# Benchmark: cost at equal accuracy, adaptive against uniform (bench/run.py)", "",
@@ -550,7 +578,7 @@ def write_markdown(result, path):
              f"`{result['command']}`; {result['wall_s']:.0f} s.", "",
              "Tip error: the settled tip (mean over the last fifth of the window, damped near critically) against "
              "the setting's converged reference. Cost: wall time per simulated second, switching passes included, "
-             "every run in this one process, one after another. Switching share: the passes' part of it; where a "
+             "every run in this one process, one after another" + repeats_text(result["config"]) + ". Switching share: the passes' part of it; where a "
              "small active set's marks run inside the serial steps' launch, their part is estimated "
              "(bench/common.py switching_seconds).", "", "## Goals (issues 15 and 16)", "",
              f"`within noise`: the figure is within {100 * NOISE:.0f} % of the goal, which one run cannot decide; "
