@@ -56,7 +56,9 @@ NOISE = 0.2
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, timing_wall_s=3.0,
             settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base
-            recovery_tols=(0.2, 0.1, 0.05), max_levels=(1, 2),
+            # (recovery_tol, max level) of the sweep; rt 0.05 at max L2 was the costliest adaptive run
+            # (57 s per simulated s on the stiff beam) and never the cheapest at any target
+            sweep=((0.2, 1), (0.1, 1), (0.05, 1), (0.2, 2), (0.1, 2)),
             # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
             # mesh has 140k nodes: minutes in the sparse solver)
             static_levels=dict(small_coarse_base=4, small=3),
@@ -67,7 +69,7 @@ FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, ti
             real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
             worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5))
 QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10, timings=2, timing_wall_s=1.0,
-             settings=("small_coarse_base",), recovery_tols=(0.1,), max_levels=(1,),
+             settings=("small_coarse_base",), sweep=((0.1, 1),),
              static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
              frequency=dict(setting="small_coarse_base", levels=(0,), periods=1.0, modal_levels=(0, 1)),
              overhead_blocks=2, overhead_steps=100,
@@ -110,11 +112,10 @@ def runs_of(setting, cfg):
             setting, order, "adaptive", count, recovery_tol=None)[0]
         out[f"adaptive {order} defaults (rt={defaults.recovery_tol:g}, max L{default_max})"] = scene_for(
             setting, order, "adaptive", count)[0]
-    for max_level in cfg["max_levels"]:
-        for rt in cfg["recovery_tols"]:
-            if (rt, max_level) != (defaults.recovery_tol, default_max):
-                out[f"adaptive quadratic rt={rt:g} max L{max_level}"] = scene_for(
-                    setting, "quadratic", "adaptive", count, recovery_tol=rt, max_level=max_level)[0]
+    for rt, max_level in cfg["sweep"]:
+        if (rt, max_level) != (defaults.recovery_tol, default_max):
+            out[f"adaptive quadratic rt={rt:g} max L{max_level}"] = scene_for(
+                setting, "quadratic", "adaptive", count, recovery_tol=rt, max_level=max_level)[0]
     return out
 
 
