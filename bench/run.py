@@ -49,10 +49,11 @@ import elements  # noqa: E402  (static_tips, richardson)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
                   "large": ("large", (8, 2, 2)), "large_coarse_base": ("large", (4, 1, 1))}
 TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
-# Repeated runs of one configuration on this shared machine differ by up to 20-30 % in cost (the
-# runs go one after another; a short window's cost is the median of a few timings in a row, which
-# a spike of load does not move but a slow drift does): a ratio this close to a goal decides nothing.
-NOISE = 0.2
+# Two fresh runtimes stepping the same work on this shared machine differ by up to 1.5x in cost
+# (measured 2026-12-21: the same 192 level-0 tets at 2.16 and 1.42 s per simulated s), while a
+# short window's timings in a row, whose median is its cost, agree within 10-25 %: a ratio this
+# close to a goal decides nothing.
+NOISE = 0.5
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, timing_wall_s=3.0,
             settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base

@@ -256,8 +256,8 @@ class Levels:
         nodes of the recovered nodal strain minus its own in its C's energy norm, exceeds this
         fraction of the body's energy RMS strain, a level-l tet's by 8^(l/2) times that (the error
         is extensive: a child holds 1/8 of its parent's volume; DESIGN.md 6.3); None: off.
-        0.2: the cheapest that keeps the coarse-base bench cantilever within 2 % of its converged
-        tip (bench/results.md);
+        0.2: the loosest of 0.1, 0.15, 0.2 and 0.3 that keeps the coarse-base bench cantilever
+        within 2 % of its converged tip (bench/results.md);
     recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
     switch_interval: steps between level-switching passes (strains change little in one step).
