@@ -51,7 +51,31 @@ def make_run(scene):
     """A Run, compiled and reset: a few warm-up steps (and the switching kernels) are run
     and thrown away so that no timed frame includes JIT compilation."""
     from sim.runner import Run
-    run = Run(scene, SCENES_DIR, log=quiet)
+    return warm_up(Run(scene, SCENES_DIR, log=quiet))
+
+
+class Runs:
+    """The last scene's Run, handed out again for the next scene of the same body (the caller's
+    ``body`` key: the same setting, element order and mode) with its level options (Run.use_levels)
+    and warmed up again, so that only kernels new to those options load; any other scene gets a
+    fresh runtime and Run. A Run's build and kernel loading take 3-13 s here, many bench windows
+    under one."""
+
+    def __init__(self):
+        self.run, self.body = None, None
+
+    def get(self, scene, body):
+        if self.run is not None and body == self.body:
+            self.run.use_levels(scene.levels)
+            return warm_up(self.run)
+        fresh_taichi()
+        self.run, self.body = make_run(scene), body
+        return self.run
+
+
+def warm_up(run):
+    """``run`` after warm-up steps and the switching kernels, thrown away with a reset."""
+    scene = run.scene
     for _ in range(2 * scene.levels.switch_interval):
         run.step(run.current_dt())
     if run.adaptive:  # compile the switch kernels even when no switch happened yet,

@@ -24,12 +24,14 @@ The first bending frequency is fitted to undamped tip oscillations of the unifor
 runs and compared with the converged modal value (scikit-fem's generalized eigenproblem).
 
 Cost: wall time per simulated second over the window, switching passes included, reading the
-samples not. Runs go one after another in this one process, each in a fresh Taichi runtime
-(bench/common.py fresh_taichi: its kernels then load from the offline cache instead of
-compiling again), so that every figure of a table comes from the same machine and minute.
-"""
+samples not. Runs go one after another in this one process, so that every figure of a table
+comes from the same machine and minute. The runs of one setting, element order and mode share
+one Run, each with its own level options and a reset (bench/common.py Runs); any other run gets
+a fresh Taichi runtime (bench/common.py fresh_taichi: its kernels then load from the offline
+cache instead of compiling again)."""
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -57,21 +59,24 @@ NOISE = 0.5
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, timing_wall_s=3.0,
             settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base
-            # (recovery_tol, max level) of the sweep; rt 0.05 at max L2 was the costliest adaptive run
-            # (57 s per simulated s on the stiff beam) and never the cheapest at any target
-            sweep=((0.2, 1), (0.1, 1), (0.05, 1), (0.2, 2), (0.1, 2)),
+            # (recovery_tol, max level) of the sweep. Left out, as the costliest and never the cheapest
+            # adaptive run at any target of any setting (2026-12-21): rt 0.05 at max L2 (57 s per
+            # simulated s on the stiff beam), and at max L1 (about 60 s of the budget)
+            sweep=((0.2, 1), (0.1, 1), (0.2, 2), (0.1, 2)),
             # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
             # mesh has 140k nodes: minutes in the sparse solver)
             static_levels=dict(small_coarse_base=4, small=3),
-            # a uniform linear level too costly to run whole: a short window is timed and scaled
-            scaled_linear=dict(small=3), scaled_steps=300,
+            # uniform (element order, level) too costly to run whole: a short window is timed and
+            # scaled, the tip error is the static solution's (the stiff beam's quadratic L2: 130 s whole)
+            scaled=dict(small=(("linear", 3), ("quadratic", 2))), scaled_steps=300,
             frequency=dict(setting="small", levels=(0, 1), periods=3.0, modal_levels=(0, 1, 2)),
             overhead_blocks=9, overhead_steps=2000,
             real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
             worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5))
 QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10, timings=2, timing_wall_s=1.0,
              settings=("small_coarse_base",), sweep=((0.1, 1),),
-             static_levels=dict(small_coarse_base=2), scaled_linear=dict(), scaled_steps=20,
+             static_levels=dict(small_coarse_base=2), scaled=dict(small_coarse_base=(("quadratic", 1),)),
+             scaled_steps=20,
              frequency=dict(setting="small_coarse_base", levels=(0,), periods=1.0, modal_levels=(0, 1)),
              overhead_blocks=2, overhead_steps=100,
              real_time_frames=2, real_time_wall_s=5.0, real_time_scenes=("cantilever.py",),
@@ -97,15 +102,18 @@ def family(name):
 
 
 def runs_of(setting, cfg):
-    """name -> scene: uniform linear and quadratic at every level; adaptive linear and quadratic
+    """name -> scene: uniform linear and quadratic at every level (but those cfg["scaled"] times
+    and scales, scaled_run); adaptive linear and quadratic
     with the level selection condition alone (no indicator) and with the recovery indicator at
     the scene's own defaults (labelled from the scene's values); adaptive quadratic over a sweep
     of recovery_tol and the finest level (the sweep's copy of the defaults left out)."""
     count = cfg["count"]
     out = {}
+    scaled = cfg["scaled"].get(setting, ())
     for order in ("linear", "quadratic"):
         for level in range(count):
-            out[f"uniform {order} L{level}"] = scene_for(setting, order, "uniform", count, level)[0]
+            if (order, level) not in scaled:
+                out[f"uniform {order} L{level}"] = scene_for(setting, order, "uniform", count, level)[0]
     defaults = base_scene().levels
     default_max = count - 1 if defaults.max_level is None else defaults.max_level
     for order in ("linear", "quadratic"):
@@ -120,15 +128,14 @@ def runs_of(setting, cfg):
     return out
 
 
-def simulate(scene, window, samples, count, timing_wall_s=0.0, timings=1):
-    """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime; returns its
-    measurements. The wall clock runs only while the body steps, not while samples are read.
+def simulate(scene, window, samples, count, timing_wall_s=0.0, timings=1, runs=None, body=None):
+    """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime, or on the Run
+    that ``runs`` (common.Runs) holds for ``body``; returns its measurements. The wall clock runs only while the body steps, not while samples are read.
     A run whose window took under ``timing_wall_s`` is stepped again from its start (reset,
     the same chunks, nothing read) until it has ``timings`` timings or they add up to that
     much: its cost is their median, so that a short run's figure does not hang on one spike of
     this shared machine's load (the long ones average over theirs)."""
-    common.fresh_taichi()
-    run = common.make_run(scene)
+    run = (runs or common.Runs()).get(scene, body)
     sim = run.sim
     rebuilds_at_start = sim.rebuild_count   # those of the set-up and warm-up
     tips, counts, times, tip_series = [], [], [], []
@@ -174,11 +181,17 @@ def share(seconds, wall):
     return None if seconds is None else seconds / wall
 
 
-def scaled_linear(setting, level, cfg):
-    """A uniform linear level too costly to run whole: ``scaled_steps`` steps timed and scaled
-    to wall time per simulated second; its tip error is the static solution's (stated)."""
+@functools.lru_cache(maxsize=None)
+def static_tips(order, count, cells):
+    """elements.static_tips, each solved once: a reference and a scaled run share the finest."""
+    return tuple(elements.static_tips(order, count, cells))
+
+
+def scaled_run(setting, order, level, cfg):
+    """A uniform level too costly to run whole: ``scaled_steps`` steps timed and scaled to wall
+    time per simulated second; its tip error is the static solution's (stated)."""
     count = level + 1
-    scene = scene_for(setting, "linear", "uniform", count, level)[0]
+    scene = scene_for(setting, order, "uniform", count, level)[0]
     common.fresh_taichi()
     run = common.make_run(scene)
     dt = run.current_dt()
@@ -189,7 +202,7 @@ def scaled_linear(setting, level, cfg):
     run.advance_to(run.time + steps * dt)
     common.sync()
     per_step = (time.perf_counter() - began) / steps
-    static = elements.static_tips("linear", count, SETTINGS_BENCH[setting][1])[level]
+    static = static_tips(order, count, SETTINGS_BENCH[setting][1])[level]
     active = int(run.sim.active.level_active_count.to_numpy()[level])
     return dict(tip_m=static["tip_m"], wall_per_simulated_s=per_step / dt, step_ms=1e3 * per_step, dt=dt,
                 timed_steps=steps, mean_active=float(active), switch_share=0.0, scaled=True,
@@ -211,19 +224,21 @@ def measure(setting, cfg, same_beam=None):
     theory = scene_for(setting, "quadratic", "uniform", count, 0)[1]
     window = cfg["window_periods"] * theory["period1"]
     rows = {}
+    runs = common.Runs()   # one Run for each element order and mode (and its kernels' loading)
     for name, scene in runs_of(setting, cfg).items():
         t0 = time.perf_counter()
-        rows[name] = simulate(scene, window, cfg["samples"], count, cfg["timing_wall_s"], cfg["timings"])
+        rows[name] = simulate(scene, window, cfg["samples"], count, cfg["timing_wall_s"], cfg["timings"],
+                              runs=runs, body=(scene.levels.element, scene.levels.mode))
         r = rows[name]
         log(f"{setting} {name}: tip {1e3 * r['tip_m']:.4f} mm, {r['wall_per_simulated_s']:.3f} s per "
             f"simulated s, mean active {r['mean_active']:.0f}, switching {share_text(r['switch_share'])} "
             f"({time.perf_counter() - t0:.1f} s)")
-    for level in sorted(set([cfg["scaled_linear"].get(setting)]) - {None}):
-        rows[f"uniform linear L{level} (scaled)"] = scaled_linear(setting, level, cfg)
+    for order, level in cfg["scaled"].get(setting, ()):
+        rows[f"uniform {order} L{level} (scaled)"] = scaled_run(setting, order, level, cfg)
     out = dict(cells=cells, material=material, E=SETTINGS[material]["E"], window_s=window,
                period1_beam_theory_s=theory["period1"], runs=rows)
     if material == "small":
-        static = [r["tip_m"] for r in elements.static_tips("quadratic", cfg["static_levels"][setting], cells)]
+        static = [r["tip_m"] for r in static_tips("quadratic", cfg["static_levels"][setting], cells)]
         # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
         reference, rate = elements.richardson(static, None if monotone(static) else 2.0)
         out["rate_observed"] = monotone(static)

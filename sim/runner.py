@@ -5,7 +5,7 @@ an initialised Taichi (``ti.init``) and knows nothing of windows or files.
 """
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import taichi as ti
@@ -115,6 +115,18 @@ def prepare_body(scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
     return tree, materials, pre
 
 
+def _level_bounds(levels):
+    """(the finest level a run may use, its uniform level) from sim.scene.Levels."""
+    uniform_level = levels.uniform_level if levels.uniform_level is not None else levels.finest
+    if levels.mode == "uniform":
+        return uniform_level, uniform_level
+    return (levels.max_level if levels.max_level is not None else levels.finest), uniform_level
+
+
+def _switching_options(levels, finest_allowed):
+    return SwitchingOptions.from_levels(levels, finest_allowed) if levels.mode == "adaptive" else None
+
+
 class Run:
     """One scene, ready to step. mode and levels come from scene.levels; poke: the body can be
     pulled by a spring on one vertex (``pull``: the interactive window's mouse)."""
@@ -131,11 +143,7 @@ class Run:
         if self.level_dt_limit[-1] < 0.5 * elastic_limit[-1]:
             log(f"note: viscosity cuts the stable time step {elastic_limit[-1] / self.level_dt_limit[-1]:.0f}x "
                 f"(to {self.level_dt_limit[-1]:.2g} s); lower the material's viscosity for faster runs")
-        self.finest_allowed = levels.finest if levels.mode == "uniform" else (
-            levels.max_level if levels.max_level is not None else levels.finest)
-        self.uniform_level = levels.uniform_level if levels.uniform_level is not None else levels.finest
-        if levels.mode == "uniform":
-            self.finest_allowed = self.uniform_level
+        self.finest_allowed, self.uniform_level = _level_bounds(levels)
         sim_options = scene.simulation
         if sim_options.dt is not None:
             limit = self.level_dt_limit[self.finest_allowed]
@@ -154,7 +162,7 @@ class Run:
                 f"{time_stepping.dt_for(self.finest_allowed):.3g} s time step of level {self.finest_allowed} take "
                 f"{self.cost.steps_high:.3g} steps, over the limit of {MAX_STEPS:.0e}: simulate fewer frames, or use "
                 f"fewer Levels, a coarser mesh or a softer material")
-        switching = SwitchingOptions.from_levels(levels, self.finest_allowed) if levels.mode == "adaptive" else None
+        switching = _switching_options(levels, self.finest_allowed)
         point_loads = [load for load in sim_options.loads if isinstance(load, PointLoad)]
         pressures = [load for load in sim_options.loads if isinstance(load, SurfacePressure)]
         self.sim = Simulator(tree, self.constants, materials.tet_density, fixed,
@@ -199,6 +207,24 @@ class Run:
                 raise SceneError(f"Scene.probes[{name!r}]: selects no level-0 vertex")
             probes[name] = np.flatnonzero(mask)
         return probes
+
+    def use_levels(self, levels):
+        """Other level options on this run's body and kernels, with nothing built again, and a
+        reset (bench/run.py steps a sweep on one Run: a build and its kernels' loading take
+        3-13 s there, a run's window often under one): another uniform level, start level, finest
+        level or switching tolerances. What the body and its kernels were built from (count,
+        element, mode, linear_tol, precompute_samples) stays; run.cost stays the built scene's."""
+        built = self.scene.levels
+        kept = [name for name in ("count", "element", "mode", "linear_tol", "precompute_samples")
+                if getattr(levels, name) != getattr(built, name)]
+        if kept:
+            raise ValueError(f"Run.use_levels: {', '.join(kept)} must stay as built "
+                             f"({', '.join(f'{name}={getattr(built, name)!r}' for name in kept)})")
+        self.scene = replace(self.scene, levels=levels)
+        self.finest_allowed, self.uniform_level = _level_bounds(levels)
+        self.sim.switching = _switching_options(levels, self.finest_allowed)
+        self.sim.switch_interval = int(levels.switch_interval)
+        self.reset()
 
     # ------------------------------------------------------------ stepping
     @property

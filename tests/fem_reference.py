@@ -6,8 +6,7 @@ strains. Nothing here shares code with the project (numpy, scipy and skfem only)
 with it is evidence, not a tautology.
 """
 import numpy as np
-from skfem import (Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector, MeshTet,
-                   condense, solve)
+from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector, MeshTet, condense
 from skfem.helpers import dot
 
 # Tet edges in the project's order (corner indices of a tet); edge_nodes[:, k] sits on EDGES[k].
@@ -77,6 +76,36 @@ def _assemble(vertices, tets, C, order, edge_nodes, density=None):
     return K, dof_of
 
 
+# Above this many unknowns a direct solve of a 3D stiffness fills in badly (56k unknowns of
+# quadratic tets: 41 s in SuperLU, 7.5 s in Jacobi-preconditioned CG to 6e-12 of its answer).
+DIRECT_MAX_UNKNOWNS = 20000
+
+
+def _solve_spd(A, b):
+    """x of A x = b, A symmetric positive definite (a held stiffness): a direct solve of small
+    systems, conjugate gradients with the diagonal as preconditioner of large ones, with the
+    residual checked."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import cg, spsolve
+    A = sp.csr_matrix(A)
+    if A.shape[0] <= DIRECT_MAX_UNKNOWNS:
+        return spsolve(A.tocsc(), b)
+    x, info = cg(A, b, rtol=1e-11, maxiter=20 * A.shape[0], M=sp.diags(1.0 / A.diagonal()))
+    residual = np.linalg.norm(A @ x - b) / np.linalg.norm(b)
+    if info != 0 or residual > 1e-9:
+        raise RuntimeError(f"conjugate gradients did not converge (info {info}, relative residual {residual:.1e})")
+    return x
+
+
+def _symmetric_inverse(A):
+    """x -> A^-1 x of a sparse symmetric positive definite A, for eigsh's shift-invert: SuperLU
+    in symmetric mode (diagonal pivots, a minimum-degree ordering of A + A^T) fills in about
+    30 % less than its default and factors a 56k-unknown quadratic stiffness 2x faster."""
+    from scipy.sparse.linalg import LinearOperator, splu
+    factor = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    return LinearOperator(A.shape, matvec=factor.solve, dtype=A.dtype)
+
+
 def first_frequencies(vertices, tets, C, density, fixed, order=1, edge_nodes=None, count=3):
     """The ``count`` lowest angular frequencies (rad/s) of free vibration about the rest shape with
     the ``fixed`` nodes held: the generalized eigenproblem K phi = omega^2 M phi with the
@@ -89,8 +118,9 @@ def first_frequencies(vertices, tets, C, density, fixed, order=1, edge_nodes=Non
     held = np.zeros(K.shape[0], dtype=bool)
     held[dof_of[used & np.asarray(fixed, dtype=bool)].reshape(-1)] = True
     free = np.flatnonzero(~held)
-    eigenvalues, vectors = eigsh(K[free][:, free].tocsc(), k=count, M=M[free][:, free].tocsc(), sigma=0.0,
-                                 which="LM")
+    stiffness = K[free][:, free].tocsc()
+    eigenvalues, vectors = eigsh(stiffness, k=count, M=M[free][:, free].tocsc(), sigma=0.0, which="LM",
+                                 OPinv=_symmetric_inverse(stiffness))
     order = np.argsort(eigenvalues)
     dofs = np.zeros((K.shape[0], count))
     dofs[free] = vectors[:, order]
@@ -123,7 +153,9 @@ def static_displacement(vertices, tets, C, nodal_load, fixed, order=1, edge_node
     held = used & np.asarray(fixed, dtype=bool)
     if prescribed is not None:
         x[dof_of[held]] = np.asarray(prescribed, dtype=np.float64)[held]
-    solution = solve(*condense(K, f, x=x, D=dof_of[held].reshape(-1)))
+    A, b, x, interior = condense(K, f, x=x, D=dof_of[held].reshape(-1))
+    solution = x.copy()
+    solution[interior] = _solve_spd(A, b)
     u = np.zeros((len(dof_of), 3))
     u[used] = solution[dof_of[used]]
     return u

@@ -115,6 +115,23 @@ def test_reset_then_run_repeats_the_first_run_bitwise(cantilever):
     assert np.array_equal(x_a, x_b) and np.array_equal(v_a, v_b)
 
 
+def test_use_levels_takes_effect_and_going_back_repeats_the_run_bitwise(cantilever):
+    """Run.use_levels (the benchmark's sweep on one Run): other switching options change the run,
+    the built ones again repeat it bitwise, and what the kernels were built from cannot change."""
+    run = cantilever
+    built = run.scene.levels
+    run.reset()
+    first = run_rows(run, 6)
+    run.use_levels(dataclasses.replace(built, recovery_tol=0.05, max_level=1))
+    other = run_rows(run, 6)
+    assert all(r["active_L2"] == 0 for r in other) and other != first
+    run.use_levels(built)
+    assert run_rows(run, 6) == first
+    with pytest.raises(ValueError, match="element"):
+        run.use_levels(dataclasses.replace(built, element="quadratic"))
+    assert run.scene.levels == built
+
+
 def test_serial_steps_repeat_the_parallel_ones_bitwise(cantilever):
     """A CPU run of a small active set takes several steps per serial launch (Simulator
     advance_serial); one parallel launch per step must give the same bits. The serial run is

@@ -180,3 +180,20 @@ def test_free_vibration_of_a_bar_has_its_axial_frequency():
     eb = 1.8751 ** 2 * np.sqrt(E * 0.1 ** 2 / 12 / (rho * L ** 4))
     assert abs(omega[0] / eb - 1.0) < 0.02
     assert axial == 5, "two bending pairs (3.2 and 20 rad/s) and torsion (about 32 rad/s) lie below it"
+
+
+def test_iterative_solve_of_large_systems_agrees_with_the_direct_one(monkeypatch):
+    """Above DIRECT_MAX_UNKNOWNS the reference solves by Jacobi-preconditioned conjugate gradients
+    (the bench's finest static levels): forced onto that path, a P2 cantilever's solution agrees
+    with the direct solve's to 1e-8 of its largest displacement."""
+    import tests.fem_reference as reference
+    X, tets, edge_nodes = p2_box((8, 2, 2), (0.4, 0.1, 0.1))
+    fixed = X[:, 0] <= 1e-9
+    load = np.zeros_like(X)
+    load[np.unique(np.concatenate([tets.ravel(), edge_nodes.ravel()])), 1] = -1.0
+    C = isotropic_stiffness(1e7, 0.3)
+    direct = static_displacement(X, tets, C, load, fixed, 2, edge_nodes)
+    monkeypatch.setattr(reference, "DIRECT_MAX_UNKNOWNS", 0)
+    iterative = static_displacement(X, tets, C, load, fixed, 2, edge_nodes)
+    assert np.abs(direct).max() > 0
+    assert np.abs(iterative - direct).max() < 1e-8 * np.abs(direct).max()
