@@ -8,6 +8,7 @@ import pytest
 # Tests import the project's packages from the repository root.
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from sim.backend import OFFLINE_CACHE_BYTES  # noqa: E402
 from sim.runner import CACHE_ENV  # noqa: E402
 from sim.simulator import SERIAL_ENV  # noqa: E402
 
@@ -15,6 +16,10 @@ from sim.simulator import SERIAL_ENV  # noqa: E402
 # compiles in one variant, not two (the JIT is what makes the suite slow), and test_bitwise.py
 # shows the serial path gives the same bits. Subprocesses (main.py) inherit it.
 os.environ[SERIAL_ENV] = "0"
+# Taichi trims its offline cache to this size at every ti.init; a test's plain ti.init would
+# otherwise trim the shared cache to Taichi's 100 MB default when pytest runs without the
+# Makefile (2026-12-21: about 40 % of the kernels gone, 35 min of compiling them again).
+os.environ.setdefault("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", str(OFFLINE_CACHE_BYTES))
 
 
 @pytest.fixture(scope="session", autouse=True)
