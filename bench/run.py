@@ -130,7 +130,8 @@ def runs_of(setting, cfg):
 
 def simulate(scene, window, samples, count, timing_wall_s=0.0, timings=1, runs=None, body=None):
     """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime, or on the Run
-    that ``runs`` (common.Runs) holds for ``body``; returns its measurements. The wall clock runs only while the body steps, not while samples are read.
+    that ``runs`` (common.Runs) holds for ``body``; returns its measurements. The wall clock
+    runs only while the body steps, not while samples are read.
     A run whose window took under ``timing_wall_s`` is stepped again from its start (reset,
     the same chunks, nothing read) until it has ``timings`` timings or they add up to that
     much: its cost is their median, so that a short run's figure does not hang on one spike of
