@@ -82,7 +82,7 @@ def warm_up(run):
         run.sim.switcher.compile(run.sim.switching)
         run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
         run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
-        run.sim.advance_serial_switching(run.current_dt(), 0, 0, 1,   # no step: compiled only
+        run.sim.advance_serial_switching(run.current_dt(), 0, 0, 1, 0, 1,   # no step: compiled only
                                          *run.sim.switcher.mark_arguments(run.sim.switching))
     run.sim.stats()
     run.probe_displacements()
@@ -95,7 +95,7 @@ def switching_seconds(sim, blocks=5):
     """Wall seconds a run spent switching: its passes run from the host (sim.switch_seconds), and
     an estimate for those whose marks ran inside the serial steps' launch (sim.passes_in_launch),
     which no clock can split from the steps: their number times the cost of a pass measured on the
-    run's final active set, as the difference between the steps with their passes inside the launch
+    run's final active set (full and light passes in the run's proportion), as the difference between the steps with their passes inside the launch
     and the plain serial steps (blocks alternated, medians). None when the measurement switched
     something (the launch stops there), so the estimate is missing rather than wrong."""
     if not sim.passes_in_launch:
@@ -107,7 +107,7 @@ def switching_seconds(sim, blocks=5):
     for _ in range(blocks):
         plain.append(time_call(lambda: sim.advance_serial(dt, steps), 1))
         began = time.perf_counter()
-        taken = sim.advance_serial_switching(dt, steps, 0, interval, *arguments)[0]
+        taken = sim.advance_serial_switching(dt, steps, 0, interval, *sim.pass_schedule(0), *arguments)[0]
         sync()
         fused.append(time.perf_counter() - began)
         if taken < steps:

@@ -260,7 +260,11 @@ class Levels:
         within 2 % of its converged tip (bench/results.md);
     recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
-    switch_interval: steps between level-switching passes (strains change little in one step).
+    switch_interval: steps between level-switching passes (strains change little in one step);
+    recovery_every: the recovery indicator (and with it coarsening, which must pass it) runs every
+        this many passes; the passes between check the level selection condition alone, the
+        material-validity trigger, which stays as prompt. The indicator follows the bending field,
+        which changes little in 2 x 8 steps, and costs most of a pass (bench/results.md).
     """
     count: int = 3
     element: str = "quadratic"
@@ -275,6 +279,7 @@ class Levels:
     recovery_floor: float = 1e-3
     precompute_samples: int = 24
     switch_interval: int = 8
+    recovery_every: int = 2
 
     def __post_init__(self):
         _require(lambda: int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
@@ -296,6 +301,8 @@ class Levels:
         _require(lambda: 0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
         _require(lambda: int(self.switch_interval) == self.switch_interval and self.switch_interval >= 1,
                  "Levels.switch_interval", f"a positive integer expected, got {self.switch_interval}")
+        _require(lambda: int(self.recovery_every) == self.recovery_every and self.recovery_every >= 1,
+                 "Levels.recovery_every", f"a positive integer expected, got {self.recovery_every}")
         _require(lambda: self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",
                  f"must be positive or None, got {self.recovery_tol}")
         _require(lambda: self.recovery_floor >= 0, "Levels.recovery_floor",

@@ -204,7 +204,7 @@ class Simulator:
         if not self._pass_due(self.step_count):
             return NO_SWITCH
         began = time.perf_counter()   # the pass reads counts back, so it has finished here
-        switched = self.switch_levels()
+        switched = self.switch_levels(full=self.switching.full_pass(self.step_count // self.switch_interval))
         self._last_pass_step = self.step_count
         self.switch_seconds += time.perf_counter() - began
         return switched
@@ -254,7 +254,7 @@ class Simulator:
             self.advance_serial(dt, count)
             return count, NO_SWITCH
         taken, refined, coarsened, ran = self.advance_serial_switching(
-            dt, count, self._steps_to_next_pass(step_count), self.switch_interval,
+            dt, count, self._steps_to_next_pass(step_count), self.switch_interval, *self.pass_schedule(step_count),
             *self.switcher.mark_arguments(self.switching))
         self.passes_in_launch += ran
         switched = SwitchResult(int(refined), int(coarsened))
@@ -267,6 +267,13 @@ class Simulator:
 
     def _serial(self):
         return 0 < self.active_count <= self.serial_max_active
+
+    def pass_schedule(self, step_count):
+        """advance_serial_switching's (phase, full_every) for a launch from step ``step_count``: the
+        pass before its step s is the ((phase + s) // switch_interval)-th of the run, up to a
+        multiple of full_every (SwitchingOptions.full_pass), as a host pass at that step would be."""
+        every = self.switching.full_every
+        return step_count % (self.switch_interval * every), every
 
     @ti.kernel
     def advance_parallel(self, dt: float, step: ti.i32):
@@ -285,19 +292,24 @@ class Simulator:
 
     @ti.kernel
     def advance_serial_switching(self, dt: float, count: ti.i32, first_pass: ti.i32, interval: ti.i32,
-                                 with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
+                                 phase: ti.i32, full_every: ti.i32, with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
                                  recovery_floor: float, hysteresis: float,
                                  coarsen_tol: float) -> ti.types.vector(4, ti.i32):
         """``advance_serial`` with the switching passes due among its steps in the same launch: a
         pass's marks before step s when s >= first_pass and (s - first_pass) % interval == 0,
-        the same arithmetic as LevelSwitcher.mark. It stops before the step of the first pass
+        the same arithmetic as LevelSwitcher.mark, full or not as pass_schedule says. It stops before the step of the first pass
         that marks a switch, for the host to apply. Returns (steps taken, refined, coarsened
         by that pass, passes run)."""
         taken, refined, coarsened, ran = count, 0, 0, 0
         ti.loop_config(serialize=True)
         for step in range(count):
             if step >= first_pass and (step - first_pass) % interval == 0:
-                self.switcher.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+                if ((phase + step) // interval) % full_every == 0:
+                    self.switcher.marks(True, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis,
+                                        coarsen_tol)
+                else:
+                    self.switcher.marks(False, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis,
+                                        coarsen_tol)
                 ran += 1
                 refined = self.switcher.tally[Tally.REFINED]
                 coarsened = self.switcher.tally[Tally.COARSENED]
@@ -394,9 +406,10 @@ class Simulator:
                 self.state.v[self.active.free_list[k]] = ti.Vector([0.0, 0.0, 0.0])
         self.active.resolve_hanging()
 
-    def switch_levels(self, options=None):
-        """One pass of paper 5 (with the run's options unless given); returns a SwitchResult."""
-        result, counts = self.switcher.switch_levels(options or self.switching, serial=self._serial())
+    def switch_levels(self, options=None, full=True):
+        """One pass of paper 5 (with the run's options unless given); full: the recovery indicator
+        and coarsening too (SwitchingOptions.full_pass). Returns a SwitchResult."""
+        result, counts = self.switcher.switch_levels(options or self.switching, serial=self._serial(), full=full)
         if result.switched:   # only then does the host learn anything new
             self._take_counts(counts)
         return result

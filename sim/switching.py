@@ -34,11 +34,28 @@ class SwitchingOptions:
     coarsen_tol: float = _DEFAULTS.coarsen_tol
     recovery_tol: float | None = _DEFAULTS.recovery_tol
     recovery_floor: float = _DEFAULTS.recovery_floor
+    recovery_every: int = _DEFAULTS.recovery_every
 
     @staticmethod
     def from_levels(levels, max_level):
         return SwitchingOptions(max_level=max_level, hysteresis=levels.hysteresis, coarsen_tol=levels.coarsen_tol,
-                                recovery_tol=levels.recovery_tol, recovery_floor=levels.recovery_floor)
+                                recovery_tol=levels.recovery_tol, recovery_floor=levels.recovery_floor,
+                                recovery_every=levels.recovery_every)
+
+    @property
+    def with_recovery(self):
+        return self.recovery_tol is not None and self.recovery_tol > 0
+
+    @property
+    def full_every(self):
+        """Every how many scheduled passes one is full: the recovery indicator and coarsening as
+        well as the level selection condition. Without the indicator every pass is full
+        (coarsening then needs nothing a light pass skips)."""
+        return self.recovery_every if self.with_recovery else 1
+
+    def full_pass(self, index):
+        """Whether the ``index``-th scheduled pass of a run (from 0) is a full one."""
+        return index % self.full_every == 0
 
 
 class SwitchResult(NamedTuple):
@@ -57,7 +74,8 @@ NO_SWITCH = SwitchResult(0, 0)
 @ti.data_oriented
 class LevelSwitcher:
     """One pass of paper 5 over the active set. Scratch: tet_switch (T,) Switch marks;
-    node_strain (N, 6) and node_weight (N,) the recovered nodal strain (volume-weighted sums);
+    node_strain (N, 6) the recovered nodal strain and node_weight (N,) its weight (the incident
+    active tets' volume, 0 where none);
     strain_scale, the active set's energy RMS strain (see recover_nodal_strain); tally (Tally slots)."""
 
     def __init__(self, model, state, active, element):
@@ -89,12 +107,13 @@ class LevelSwitcher:
         self.node_strain.fill(0.0)
         self.node_weight.fill(0.0)
 
-    def switch_levels(self, options, serial=False):
+    def switch_levels(self, options, serial=False, full=True):
         """Mark refinements and coarsenings, apply them and rebuild the active set.
-        serial: the marks on one thread (a small active set: see Simulator.advance).
+        serial: the marks on one thread (a small active set: see Simulator.advance); full: with
+        the recovery indicator and coarsening (else the level selection condition alone).
         Returns a SwitchResult, read back with the marks' launch, and the active set's counts
         after the apply (None when nothing switched)."""
-        refined, coarsened = self._mark(options, serial)
+        refined, coarsened = self._mark(options, serial, full)
         result = SwitchResult(int(refined), int(coarsened))
         return result, (self.apply() if result.switched else None)
 
@@ -102,42 +121,48 @@ class LevelSwitcher:
         """Run every kernel of a pass once with nothing switched, so that no later (timed) pass
         includes JIT compilation; the state is left as it was, up to round-off."""
         for serial in (False, True):
-            self._mark(options, serial)
+            for full in {True, options.full_pass(1)}:   # the light variant only where runs take it
+                self._mark(options, serial, full)
         self.tet_switch.fill(Switch.KEEP)
         self.apply()
 
-    def _mark(self, options, serial):
-        return self.mark(serial, *self.mark_arguments(options))
+    def _mark(self, options, serial, full):
+        return self.mark(serial, full, *self.mark_arguments(options))
 
     @staticmethod
     def mark_arguments(options):
         """The marks' kernel arguments from SwitchingOptions: (with_recovery, max_level,
         recovery_tol (0: off), recovery_floor, hysteresis, coarsen_tol)."""
-        recovery = options.recovery_tol if options.recovery_tol is not None else 0.0
-        return (recovery > 0, options.max_level, recovery, options.recovery_floor, options.hysteresis,
+        recovery = options.recovery_tol if options.with_recovery else 0.0
+        return (options.with_recovery, options.max_level, recovery, options.recovery_floor, options.hysteresis,
                 options.coarsen_tol)
 
     @ti.kernel
-    def mark(self, serial: ti.template(), with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
-             recovery_floor: float, hysteresis: float, coarsen_tol: float) -> ti.types.vector(2, ti.i32):
+    def mark(self, serial: ti.template(), full: ti.template(), with_recovery: ti.template(), max_level: ti.i32,
+             recovery_tol: float, recovery_floor: float, hysteresis: float,
+             coarsen_tol: float) -> ti.types.vector(2, ti.i32):
         """The marks of one pass in one launch (each launch costs about as much as the
-        marking itself on small bodies): the recovery indicator's nodal strains when it is
-        on, then refinements, then coarsenings (each loop waits for the one before).
-        Returns the tallies (refined, coarsened)."""
+        marking itself on small bodies): see ``marks``. Returns the tallies (refined, coarsened)."""
         if ti.static(serial):
             ti.loop_config(serialize=True)
             for _ in range(1):   # the loops inside run on this one thread, with no hand-offs
-                self.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+                self.marks(full, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
         else:
-            self.marks(with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
+            self.marks(full, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol)
         return ti.Vector([self.tally[Tally.REFINED], self.tally[Tally.COARSENED]])
 
     @ti.func
-    def marks(self, with_recovery: ti.template(), max_level, recovery_tol, recovery_floor, hysteresis, coarsen_tol):
-        if ti.static(with_recovery):
+    def marks(self, full: ti.template(), with_recovery: ti.template(), max_level, recovery_tol, recovery_floor,
+              hysteresis, coarsen_tol):
+        """A full pass: the recovery indicator's nodal strains when it is on, then refinements,
+        then coarsenings (each loop waits for the one before). Otherwise the refinements by the
+        level selection condition alone (SwitchingOptions.full_pass). full is static: a
+        condition around them would make the loops inner ones, run on one thread."""
+        if ti.static(full and with_recovery):
             self._recover_nodal_strain()
-        self._mark_refinements(max_level, recovery_tol, recovery_floor)
-        self._mark_coarsenings(hysteresis, coarsen_tol, recovery_tol, recovery_floor)
+        self._mark_refinements(ti.static(full and with_recovery), max_level, recovery_tol, recovery_floor)
+        if ti.static(full):
+            self._mark_coarsenings(hysteresis, coarsen_tol, recovery_tol, recovery_floor)
 
     def apply(self):
         """Apply the marks (tet_switch), rebuild the active set and restore momentum, in one
@@ -277,7 +302,7 @@ class LevelSwitcher:
                 else:
                     strain += self.model.tet_rest_volume[t] * self.state.tet_strain[t]
                     weight += self.model.tet_rest_volume[t]
-            self.node_strain[i] = strain
+            self.node_strain[i] = strain / ti.max(weight, 1e-30)   # divided once here, read by every tet
             self.node_weight[i] = weight
 
     @ti.func
@@ -328,7 +353,7 @@ class LevelSwitcher:
                         own = self.own_node_strain[k, j]
                     else:
                         own = self.element.corner_strain(F0, F1, F2, F3, j)
-                d = self.node_strain[i] / self.node_weight[i] - own
+                d = self.node_strain[i] - own
                 error += d.dot(C @ d) / per
         share = 8.0 ** self.model.tet_level[t]   # the level-0 ancestor's volume over t's
         return error <= threshold * threshold * self.model.constants_stiffness[row] * share
@@ -336,12 +361,12 @@ class LevelSwitcher:
     # ------------------------------------------------------------ marks
     @ti.kernel
     def mark_refinements(self, max_level: ti.i32, recovery_tol: float, recovery_floor: float):
-        self._mark_refinements(max_level, recovery_tol, recovery_floor)
+        self._mark_refinements(True, max_level, recovery_tol, recovery_floor)
 
     @ti.func
-    def _mark_refinements(self, max_level, recovery_tol, recovery_floor):
+    def _mark_refinements(self, with_recovery: ti.template(), max_level, recovery_tol, recovery_floor):
         """Paper 5: refine an active tet whose level selection condition fails. With the
-        recovery indicator on (recovery_tol > 0), also refine where its recovery error
+        recovery indicator on (with_recovery and recovery_tol > 0), also refine where its recovery error
         estimate (_recovery_ok) exceeds recovery_tol times the body's energy RMS strain (at
         least recovery_floor): a coarse tet that bends has a small mean strain but a large
         variation (DESIGN 6.3)."""
@@ -357,9 +382,10 @@ class LevelSwitcher:
                 if ti.static(self.model.quadratic):  # the condition holds at every quadrature point
                     for q in ti.static(range(4)):
                         refine = refine | (1 - self._inside(self.element.point_strain[t, q], row, 1.0))
-                if recovery_tol > 0.0 and not refine:
-                    threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
-                    refine = 1 - self._recovery_ok(t, e, threshold, k)
+                if ti.static(with_recovery):
+                    if recovery_tol > 0.0 and not refine:
+                        threshold = recovery_tol * ti.max(self.strain_scale[None], recovery_floor)
+                        refine = 1 - self._recovery_ok(t, e, threshold, k)
                 if refine:
                     self.tet_switch[t] = Switch.REFINE
                     ti.atomic_add(self.tally[Tally.REFINED], 1)

@@ -230,7 +230,8 @@ def random_case(rng, number, layouts):
                   start_level=fmt(int(rng.integers(count))), linear_tol=fmt(rng.uniform(0.01, 0.3)),
                   coarsen_tol=fmt(rng.uniform(0.05, 1.0)), hysteresis=fmt(rng.uniform(0.2, 1.0)),
                   recovery_tol=pick(rng, ["None", fmt(rng.uniform(0.02, 0.5))]),
-                  switch_interval=fmt(int(rng.integers(1, 17))), precompute_samples=fmt(int(rng.integers(4, 13))))
+                  switch_interval=fmt(int(rng.integers(1, 17))), recovery_every=fmt(int(rng.integers(1, 4))),
+                  precompute_samples=fmt(int(rng.integers(4, 13))))
     parts = dict(geometry=(constructor, geometry_kw), material=("", dict(source=material.source)),
                  simulation=("Simulation", simulation), levels=("Levels", levels))
     return Case(number, layout, parts, extra, mesh, (lo, hi))
@@ -270,6 +271,7 @@ BREAKS = [
     ("levels", "coarsen_tol", ["0.0", "-1.0"], ["Levels.coarsen_tol"]),
     ("levels", "hysteresis", ["0.0", "1.5"], ["Levels.hysteresis"]),
     ("levels", "switch_interval", ["0", "1.5"], ["Levels.switch_interval"]),
+    ("levels", "recovery_every", ["0", "2.5"], ["Levels.recovery_every"]),
     ("levels", "precompute_samples", ["1"], ["Levels.precompute_samples"]),
     ("geometry", "cells", ["(0, 1, 1)", "(2, 1)"], ["Box.cells"]),
     ("geometry", "size", ["(0.0, 0.2, 0.2)", "(-1.0, 1.0, 1.0)"], ["Box.size"]),

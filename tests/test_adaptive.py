@@ -258,3 +258,51 @@ def test_constant_load_settles_and_refines_locally(tree, cantilever_sim):
     tip = active & (centroid_x > 0.75)
     assert tree.tet_level[root].max() > 0, "the root must refine"
     assert np.all(tree.tet_level[tip] == 0), "the free end must stay coarse"
+
+
+def test_light_passes_check_the_condition_alone(tree, free_sim):
+    """Between full passes (Levels.recovery_every) a pass checks the level selection condition
+    alone: it still refines a tet that fails it, but neither refines by the recovery indicator
+    nor coarsens, both of which a full pass from the same state does."""
+    sim = free_sim
+    options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.25, recovery_tol=0.05)
+    # at rest on the finest level every family may coarsen: only a full pass does
+    sim.reset(LEVELS - 1)
+    sim.compute_forces()
+    assert sim.switch_levels(options, full=False) == (0, 0)
+    assert sim.switch_levels(options).coarsened > 0
+    # a bend at level 0 within the strain range (0.01): only the indicator refines, on a full pass
+    sim.reset(0)
+    X = tree.vertex_rest
+    bent = X.copy()
+    bent[:, 1] += 0.01 * (X[:, 0] - 0.5) ** 2
+    sim.set_positions(bent)
+    sim.compute_forces()
+    strain = np.abs(sim.state.tet_strain.to_numpy()[tree.tet_level == 0]).max()
+    assert 1e-3 < strain < STRAIN_RANGE, strain
+    assert sim.switch_levels(options, full=False) == (0, 0)
+    assert sim.switch_levels(options).refined > 0
+    # the condition refines on a light pass too: an empty range fails everywhere
+    sim.reset(0)
+    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))
+    try:
+        assert sim.switch_levels(options, full=False).refined == tree.level_tet_count[0]
+    finally:
+        reset_ranges(tree, sim)
+
+
+@pytest.mark.parametrize("interval, every", [(1, 1), (1, 3), (8, 2), (5, 4)])
+def test_the_serial_launch_takes_the_passes_the_host_would(interval, every):
+    """advance_serial_switching decides full or light from (phase, full_every) and its own step
+    index; for every launch start and step it must pick what SwitchingOptions.full_pass picks
+    for the same pass of the run from the host (the run's pass index, step // interval)."""
+    options = SwitchingOptions(max_level=1, recovery_tol=0.2, recovery_every=every)
+    sim = type("Schedule", (), dict(switching=options, switch_interval=interval))()
+    for start in range(3 * interval * every + 2):
+        phase, full_every = Simulator.pass_schedule(sim, start)
+        assert 0 <= phase < interval * every and full_every == every
+        for s in range(2 * interval * every + 1):
+            if (start + s) % interval == 0:
+                in_launch = ((phase + s) // interval) % full_every == 0
+                assert in_launch == options.full_pass((start + s) // interval), (start, s)
+    assert SwitchingOptions(max_level=1, recovery_tol=None, recovery_every=3).full_every == 1

@@ -148,6 +148,7 @@ def random_levels(rng, geometry, deep=False):
               coarsen_tol=maybe_bad(rng, lambda: float(rng.uniform(0.05, 1.0)), [0.0, -1.0, NAN]),
               hysteresis=maybe_bad(rng, lambda: float(rng.uniform(0.1, 1.0)), [0.0, 1.5, NAN]),
               switch_interval=maybe_bad(rng, lambda: int(rng.integers(1, 8)), [0, 1.5, None]),
+              recovery_every=maybe_bad(rng, lambda: int(rng.integers(1, 4)), [0, 2.5, None]),
               mode=maybe_bad(rng, lambda: pick(rng, ["adaptive", "uniform"]), ["fast", None]))
     if isinstance(count, int) and 1 <= count <= 8:
         kw.update(start_level=maybe_bad(rng, lambda: int(rng.integers(0, count)), [-1, count, 0.5]),
