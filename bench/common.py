@@ -95,8 +95,9 @@ def switching_seconds(sim, blocks=5):
     """Wall seconds a run spent switching: its passes run from the host (sim.switch_seconds), and
     an estimate for those whose marks ran inside the serial steps' launch (sim.passes_in_launch),
     which no clock can split from the steps: their number times the cost of a pass measured on the
-    run's final active set (full and light passes in the run's proportion), as the difference between the steps with their passes inside the launch
-    and the plain serial steps (blocks alternated, medians). None when the measurement switched
+    run's final active set (full and light passes in the run's proportion), as the difference
+    between the steps with their passes inside the launch and the plain serial steps (blocks
+    alternated, medians). None when the measurement switched
     something (the launch stops there), so the estimate is missing rather than wrong."""
     if not sim.passes_in_launch:
         return sim.switch_seconds
