@@ -97,8 +97,8 @@ def switching_seconds(sim, blocks=5):
     which no clock can split from the steps: their number times the cost of a pass measured on the
     run's final active set (full and light passes in the run's proportion), as the difference
     between the steps with their passes inside the launch and the plain serial steps (blocks
-    alternated, medians). None when the measurement switched
-    something (the launch stops there), so the estimate is missing rather than wrong."""
+    alternated, medians). None when the measurement switched something (the launch stops
+    there), so the estimate is missing rather than wrong."""
     if not sim.passes_in_launch:
         return sim.switch_seconds
     dt, interval = sim.last_dt, sim.switch_interval

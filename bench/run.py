@@ -1,7 +1,7 @@
 """The benchmark (`make bench`; DESIGN.md 8, issue 16): what each tip accuracy costs, adaptive
 against uniform runs of both element orders, every tip measured against a converged reference.
 
-    python bench/run.py           full run (about 15 min on 2 idle cores), writes bench/results.{json,md,png}
+    python bench/run.py           full run (about 12 min on 2 idle cores, kernels cached), writes bench/results.{json,md,png}
     python bench/run.py --quick   tiny sizes and windows (tests/test_bench.py checks its JSON), to a temporary folder
     python bench/run.py --report  tables and plot again from bench/results.json
     python bench/run.py --out DIR write the outputs there

@@ -10,10 +10,10 @@ steps); frames split into equal steps (issue 18: a short last step a frame pumpe
 modes); the extensive recovery estimate (a level-l tet held to 8^-l of a level-0 tet's squared
 error) with its default tolerance 0.2 (issue 15); the indicator and coarsening every second
 pass (Levels.recovery_every 2, issue 15: the tip after 30 frames -25.12 mm against -20.57, the
-swing's phase; its largest deflection 202.1 against 197.6 mm). It must keep coming out bitwise: a change that
-alters any result of the linear path shows up here. Bitwise holds for one build on one
-processor (Taichi compiles with fast math for the host's instruction set), so on another
-processor the run is compared with a tolerance instead, and the test says so. Regenerate
+swing's phase; its largest deflection 202.1 against 197.6 mm). It must keep coming out
+bitwise: a change that alters any result of the linear path shows up here. Bitwise holds for
+one build on one processor (Taichi compiles with fast math for the host's instruction set), so
+on another processor the run is compared with a tolerance instead, and the test says so. Regenerate
 deliberately, when a change is meant to alter results, with
 ``python tests/test_bitwise.py --record`` and say why in the commit.
 """
