@@ -282,7 +282,7 @@ def main(argv=None):
         from sim.runner import Run
         if args.plot_precompute is not None:
             return plot_precompute(scene, scene_dir, args.plot_precompute, out_dir)
-        run = Run(scene, scene_dir, poke=window)   # the window's mouse can pull the body
+        run = Run(scene, scene_dir)
         print(f"{scene.name}: {scene.simulation.frames} frames, {run.cost.describe()}")
         headless = not window
         if not window:

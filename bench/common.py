@@ -28,13 +28,7 @@ def quiet(*_):
 
 # ---------------------------------------------------------------- Taichi
 def fresh_taichi(arch="cpu", precision="f32"):
-    """A new Taichi runtime: every field and compiled kernel of the last one is dropped.
-
-    Why: the offline cache keys a kernel by the fields it touches, and fields are numbered in
-    the order a runtime allocates them. A second Run in one runtime numbers its fields after the
-    first one's, misses the cache and compiles every kernel again (35-50 s each here); in a fresh
-    runtime its fields get the numbers an earlier process gave them, and its kernels load from
-    the cache in about 3 s. So each run of a sequential benchmark starts with this."""
+    """A new Taichi runtime (every array and compiled kernel of the last one dropped)."""
     import taichi as ti
 
     from sim.backend import init_taichi
@@ -57,9 +51,8 @@ def make_run(scene):
 class Runs:
     """The last scene's Run, handed out again for the next scene of the same body (the caller's
     ``body`` key: the same setting, element order and mode) with its level options (Run.use_levels)
-    and warmed up again, so that only kernels new to those options load; any other scene gets a
-    fresh runtime and Run. A Run's build and kernel loading take 3-13 s here, many bench windows
-    under one."""
+    and warmed up again; any other scene gets a new Run (its kernels are the last one's: they
+    do not depend on the body). A Run's build takes seconds, many bench windows under one."""
 
     def __init__(self):
         self.run, self.body = None, None
@@ -68,7 +61,6 @@ class Runs:
         if self.run is not None and body == self.body:
             self.run.use_levels(scene.levels)
             return warm_up(self.run)
-        fresh_taichi()
         self.run, self.body = make_run(scene), body
         return self.run
 
@@ -78,12 +70,7 @@ def warm_up(run):
     scene = run.scene
     for _ in range(2 * scene.levels.switch_interval):
         run.step(run.current_dt())
-    if run.adaptive:  # compile the switch kernels even when no switch happened yet,
-        run.sim.switcher.compile(run.sim.switching)
-        run.sim.advance_parallel(run.current_dt(), 0)   # and both step paths: the active count may cross
-        run.sim.advance_serial(run.current_dt(), 1)  # sim.simulator.SERIAL_MAX_ACTIVE
-        run.sim.advance_serial_switching(run.current_dt(), 0, 0, 1, 0, 1,   # no step: compiled only
-                                         *run.sim.switcher.mark_arguments(run.sim.switching))
+    run.sim.warm_up()   # the pass kernels and both step paths: the active count may cross SERIAL_MAX_ACTIVE
     run.sim.stats()
     run.probe_displacements()
     run.reset()   # clears the warm-up's strains too, so the first switch pass sees none
@@ -99,16 +86,18 @@ def switching_seconds(sim, blocks=5):
     between the steps with their passes inside the launch and the plain serial steps (blocks
     alternated, medians). None when the measurement switched something (the launch stops
     there), so the estimate is missing rather than wrong."""
+    from sim.simulator import NEVER
+
     if not sim.passes_in_launch:
         return sim.switch_seconds
     dt, interval = sim.last_dt, sim.switch_interval
     steps = 8 * interval
-    arguments = sim.switcher.mark_arguments(sim.switching)
+    serial = sim.kernels["advance_serial"]
     plain, fused = [], []
     for _ in range(blocks):
-        plain.append(time_call(lambda: sim.advance_serial(dt, steps), 1))
+        plain.append(time_call(lambda: serial(dt, steps, 0, NEVER, interval, 0, 1, 0), 1))
         began = time.perf_counter()
-        taken = sim.advance_serial_switching(dt, steps, 0, interval, *sim.pass_schedule(0), *arguments)[0]
+        taken = serial(dt, steps, 0, 0, interval, *sim.pass_schedule(0), 0)[0]
         sync()
         fused.append(time.perf_counter() - began)
         if taken < steps:

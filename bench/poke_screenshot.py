@@ -35,7 +35,7 @@ def main():
     init_taichi("cpu", "f32")
     from sim.runner import Run
     scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
-    run = Run(scene, os.path.join(ROOT, "scenes"), poke=True)
+    run = Run(scene, os.path.join(ROOT, "scenes"), )
     corner = np.array([1.0, 0.25, 0.125])   # the middle of the tip's top edge
     pixels, _ = Camera.from_render(scene.render).project(corner[None])
     width, height = scene.render.resolution

@@ -1,11 +1,120 @@
-"""Starting Taichi: the one ``ti.init`` of the command line, the benchmark and the tools."""
+"""Starting Taichi, and the compile settings every kernel of the project is built with.
+
+``init_taichi`` is the one ``ti.init`` of the command line, the tests, the benchmark and the
+tools. Kernels compile once per configuration (element order, precision, backend, thread
+count) whatever the mesh (docs/performance.md, "Compiling"):
+
+- Per-body data are ndarray arguments, so a kernel's compiled code does not depend on a
+  mesh's sizes (sim.launch binds them).
+- ``cfg_optimization=False, opt_level=0``: Taichi's control-flow-graph passes (store-to-load
+  forwarding, dead-store elimination) and its whole-kernel common subexpression elimination
+  grow faster than linearly with a kernel's length and were most of its compile time; LLVM
+  and the SPIR-V optimizer do the same work after them, so steps run as fast without them
+  (bench/step_ab.py compares step times with another commit).
+- ``shared_func``: the per-element physics is compiled once per program as a Taichi real
+  function on the LLVM backends (cpu, cuda), where every kernel that calls it shares it,
+  instead of once inside each kernel; on the other backends it is inlined.
+"""
 import os
 import sys
+import types
+import weakref
 
-# Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently used
-# quarter (Taichi's default is 100 MB, less than a few scenes' layouts need; the Makefile sets the
-# same through TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES for every ti.init of the tests).
+import taichi as ti
+from taichi.lang import impl
+
+# Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently
+# used quarter (its default, 100 MB, is less than the tests and the benchmark use together).
 OFFLINE_CACHE_BYTES = int(os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", 2 ** 30))   # an int32 in Taichi
+
+# $ADAPTIVE_FEM_INLINE=1 inlines the shared functions on every backend (the compile-time comparison).
+INLINE_ENV = "ADAPTIVE_FEM_INLINE"
+# Backends whose code generator is LLVM's: they have real functions.
+REAL_FUNCTION_ARCHES = ("x64", "arm64", "cuda")
+
+
+def current_arch_name():
+    """The backend of the running Taichi program: "x64", "arm64", "cuda", "vulkan", "metal", ..."""
+    return str(impl.current_cfg().arch).split(".")[-1]
+
+
+def real_functions_supported():
+    return current_arch_name() in REAL_FUNCTION_ARCHES
+
+
+# The vector and matrix types shared functions may name in their annotations, as strings:
+# ti.types made at import would fix the float type before ti.init chose it.
+SHARED_TYPES = {"vec3": (3,), "vec6": (6,), "mat3": (3, 3), "mat6": (6, 6), "mat6x4": (6, 4), "mat6x10": (6, 10)}
+
+
+def _typed(body, float_type):
+    """A copy of ``body`` whose string annotations (SHARED_TYPES) are types of ``float_type``."""
+    def resolve(annotation):
+        if isinstance(annotation, tuple):
+            return tuple(resolve(a) for a in annotation)
+        if isinstance(annotation, str):
+            shape = SHARED_TYPES[annotation]
+            return ti.types.vector(shape[0], float_type) if len(shape) == 1 else ti.types.matrix(*shape, float_type)
+        return annotation
+    copy = types.FunctionType(body.__code__, body.__globals__, body.__name__, body.__defaults__, body.__closure__)
+    copy.__annotations__ = {name: resolve(a) for name, a in body.__annotations__.items()}
+    copy.__doc__ = body.__doc__
+    return copy
+
+
+def _untyped(body):
+    """A copy of ``body`` for ti.func: arrays as templates, values unannotated, no return type."""
+    copy = types.FunctionType(body.__code__, body.__globals__, body.__name__, body.__defaults__, body.__closure__)
+    copy.__annotations__ = {name: ti.template() for name, a in body.__annotations__.items()
+                            if isinstance(a, ti.types.ndarray_type.NdarrayType)}
+    return copy
+
+
+class shared_func:
+    """A Taichi function compiled once per program and shared by every kernel that calls it.
+
+    On the LLVM backends it is a ``ti.real_func``: Taichi compiles its body once and the
+    kernels call it; elsewhere a plain ``ti.func``, inlined. ``body`` annotates every parameter
+    (``ti.i32``, ``float``, ``ti.types.ndarray()``, or a SHARED_TYPES name such as "mat3")
+    and its return type.
+
+    Taichi 1.7 has two faults this works around:
+    - a real function lives in the program that compiled it, and ``ti.init`` does not forget
+      it (the next program would call freed code), so one is made per program;
+    - inside a real function, the control flow (if, runtime for, while) of a ``ti.func`` it
+      inlines is compiled wrongly (taichi-dev/taichi#8514), so the ``ti.func``s a shared
+      function calls must be straight-line code; its own body may branch and loop.
+      tests/test_fem.py checks shared functions against their inlined twins.
+    """
+
+    _is_taichi_function = True   # Taichi's AST transformer calls it as one of its own functions
+
+    def __init__(self, body):
+        self.body = body
+        self.__name__ = body.__name__
+        self.__doc__ = body.__doc__
+        self._made, self._program = {}, None
+
+    def variant(self, real):
+        """The ``ti.real_func`` (real) or the inlined ``ti.func`` of the running program."""
+        program = impl.get_runtime()   # a new object at every ti.init
+        if self._program is None or self._program() is not program:
+            self._made, self._program = {}, weakref.ref(program)
+        if real not in self._made:
+            self._made[real] = (ti.real_func(_typed(self.body, program.default_fp)) if real
+                                else ti.func(_untyped(self.body)))
+        return self._made[real]
+
+    def resolve(self):
+        """What a kernel calls in the running program: the real function where the backend has them."""
+        return self.variant(real_functions_supported() and not os.environ.get(INLINE_ENV))
+
+    @property
+    def func(self):   # what Taichi's AST transformer reads after a call (has_print)
+        return self.resolve().func
+
+    def __call__(self, *args):
+        return self.resolve()(*args)
 
 
 def lighten_kernel_debug_info():
@@ -13,12 +122,9 @@ def lighten_kernel_debug_info():
 
     Taichi 1.7 formats, for every statement of every kernel it materializes, an excerpt of the
     source with a caret line under the statement, through textwrap, to have it ready for an
-    error message; it does so even when the kernel then loads from the offline cache. Measured
-    here on the bench's stiff cantilever (3 levels, adaptive quadratic, kernels cached): 27 of
-    the 41 s its Run took to set up, 13.5 s with this. The position keeps the file, the line, the
-    function and the source line, without the caret. It is not part of the kernels' cache keys
-    (a kernel whose lines moved loads from the cache), so cached kernels still load. Done once,
-    on importing ``sim``; a Taichi without this hook is left alone."""
+    error message; it does so even when the kernel then loads from the offline cache. The
+    position keeps the file, the line, the function and the source line, without the caret.
+    It is not part of the kernels' cache keys. Returns whether Taichi had the hook."""
     try:
         from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
     except ImportError:
@@ -34,38 +140,43 @@ def lighten_kernel_debug_info():
     return True
 
 
-def init_taichi(arch="cpu", precision="f32", deterministic=False):
+def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None):
     """ti.init on the requested backend; the CPU, with a note on stderr, when it is not available.
 
-    arch: "cpu", "cuda", "vulkan" or "metal"; precision: "f32" or "f64", the fields' float type;
-    deterministic: one CPU thread, so that runs repeat bitwise whatever the thread count.
-    Returns a dict: requested (arch), backend (what runs), precision, note (the text printed,
-    or None), taichi (version "1.7.4").
+    arch: "cpu", "cuda", "vulkan" or "metal"; precision: "f32" or "f64", the float type of
+    the arrays; deterministic: one CPU thread, so that runs repeat bitwise whatever the
+    thread count; cache_dir: Taichi's offline kernel cache (default: Taichi's, or
+    $TI_OFFLINE_CACHE_FILE_PATH). Returns a dict: requested (arch), backend (what runs),
+    precision, note (the text printed, or None), taichi (version "1.7.4").
     """
-    import taichi as ti
-
     fp = ti.f64 if precision == "f64" else ti.f32
     backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
-    threads = dict(cpu_max_num_threads=1) if deterministic else {}
+    options = dict(default_fp=fp, offline_cache=True, cfg_optimization=False, opt_level=0)
+    if not os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"):   # Taichi reads it itself, and warns if both say
+        options["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
+    if not os.environ.get("TI_LOG_LEVEL"):   # Taichi's own variable, if set, says how much it prints
+        options["log_level"] = ti.WARN
+    if deterministic:
+        options["cpu_max_num_threads"] = 1
+    if cache_dir is not None:
+        options["offline_cache_file_path"] = str(cache_dir)
     notes = []
 
     def note(text):
         notes.append(text)
         print(f"note: {text}", file=sys.stderr)
 
+    lighten_kernel_debug_info()
     requested = arch
     if deterministic and arch != "cpu":
         note("--deterministic runs on one cpu thread")
         arch = "cpu"
     try:
-        ti.init(arch=backends[arch], default_fp=fp, offline_cache=True, log_level=ti.WARN,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **threads)
-        if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
+        ti.init(arch=backends[arch], **options)
+        if arch != "cpu" and impl.current_cfg().arch == ti.cpu:
             note(f"backend {arch} is not available here; running on cpu")
     except Exception as error:  # a missing driver shows up in many forms
         note(f"backend {arch} failed ({error}); running on cpu")
-        ti.init(arch=ti.cpu, default_fp=fp, offline_cache=True, log_level=ti.WARN,
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **threads)
-    actual = ti.lang.impl.current_cfg().arch
-    return dict(requested=requested, backend=str(actual).split(".")[-1], precision=precision,
+        ti.init(arch=ti.cpu, **options)
+    return dict(requested=requested, backend=current_arch_name(), precision=precision,
                 note="; ".join(notes) or None, taichi=".".join(str(v) for v in ti.__version__))

@@ -41,8 +41,10 @@ The contact stays a projection of nodes, with the same friction and momentum boo
 import numpy as np
 import taichi as ti
 
+from sim.arrays import as_real, fill, upload, zeros
 from sim.colliders import BoxCollider, PlaneCollider, SphereCollider
 from sim.elements.stress import deformation_gradient
+from sim.slots import Count
 
 SPHERE, BOX, PLANE = 0, 1, 2
 KIND = {SphereCollider: SPHERE, BoxCollider: BOX, PlaneCollider: PLANE}
@@ -54,71 +56,73 @@ NO_OFFSET = -1.0e30
 # for the steps of a launch; more steps go in further launches).
 PATH_CAPACITY = 64
 
+tpl = ti.template()
 
-@ti.data_oriented
+
 class Contact:
     """The colliders (sim.colliders) and held components of one body, as kernels use them.
 
     colliders: a sequence of SphereCollider, BoxCollider, PlaneCollider; held: (N, 3) bool
-    displacement components that stay at their rest values, or None. Per collider c:
-    path_position[k, c] (m) and path_velocity[k, c] (m/s) at the end of step k of a launch
-    (row 0 only for one that does not move); impulse[i, c] (N s), what vertex i gave it since
-    the last ``forces`` (a slot per vertex: sums without float atomics, repeatable bitwise).
+    displacement components that stay at their rest values, or None; surface: the embedded
+    surface (hierarchy.tree.EmbeddedSurface) whose samples touch the colliders, or None.
+    Arrays, per collider c of counts[COLLIDERS]: collider_kind (SPHERE, BOX, PLANE);
+    collider_size (sphere: radius in [0]; box: half sizes, m; plane: unit normal);
+    collider_mu; collider_path[k, c] its position (m) and velocity (m/s) at the end of step k
+    of a launch (row 0 only while none moves, counts[PATH_MOVING] 0); impulse[i, c] (N s), what
+    vertex i gave it since the last ``forces`` (a slot per vertex: sums without float atomics,
+    repeatable bitwise); free_axes (N,) 1 for a free, 0 for a held displacement component
+    (counts[HELD] 0: none held). The surface's samples (counts[SAMPLES]; see the module):
+    sample_tet[l, m] the level-l tet holding sample m, sample_bary[l, m] the barycentric
+    coordinates there of q, a point of the tet near the sample, sample_overhang[l, m] the
+    sample's offset from q at rest, sample_level[m] the coarsest level whose active tets use
+    it; contact_offset[i, c] node i's offset from collider c (m), or NO_OFFSET.
     """
 
-    def __init__(self, model, colliders=(), held=None):
+    def __init__(self, model, colliders=(), held=None, surface=None):
         self.model = model
         self.colliders = tuple(colliders)
-        self.count = len(self.colliders)
-        self.kinds = [KIND[type(c)] for c in self.colliders]
-        self.moving = any(c.moving or c.velocity is not None for c in self.colliders)
-        self.has_held = held is not None and bool(np.any(held))
-        self.has_offsets = False   # until allocate_surface_offsets
-        n = max(self.count, 1)
-        self.size = ti.Vector.field(3, float, n)          # sphere: radius in [0]; box: half sizes; plane: normal
-        self.mu = ti.field(float, n)
-        self.path_position = ti.Vector.field(3, float, (PATH_CAPACITY if self.moving else 1, n))
-        self.path_velocity = ti.Vector.field(3, float, (PATH_CAPACITY if self.moving else 1, n))
-        self.impulse = ti.Vector.field(3, float, (model.vertex_count, n))
+        self.collider_count = len(self.colliders)
+        self.path_moving = int(any(c.moving or c.velocity is not None for c in self.colliders))
+        self.has_held = int(held is not None and bool(np.any(held)))
+        n, N = max(self.collider_count, 1), model.vertex_count
+        self.collider_kind = upload([KIND[type(c)] for c in self.colliders], "int")
+        self.collider_size = upload(np.reshape([self._size(c) for c in self.colliders], (-1, 3)), element_dims=1)
+        self.collider_mu = upload([c.mu for c in self.colliders])
+        rows = PATH_CAPACITY if self.path_moving else 1
+        self.collider_path = zeros((rows, n, 2), element=(3,))
+        self.impulse = zeros((N, n), element=(3,))
         self.impulse_time = 0.0   # s, simulated since the impulses were last read
-        if self.count:
-            self.size.from_numpy(model.as_real([self._size(c) for c in self.colliders]))
-            self.mu.from_numpy(model.as_real([c.mu for c in self.colliders]))
-        self.free_axes = ti.Vector.field(3, float, model.vertex_count if self.has_held else 1)
-        if self.has_held:
-            self.free_axes.from_numpy(model.as_real(1.0 - np.asarray(held, dtype=np.float64)))
+        self.free_axes = upload(np.ones((N, 3)) if held is None else 1.0 - np.asarray(held, dtype=np.float64),
+                                element_dims=1)
+        with_surface = self.collider_count and surface is not None
+        self.sample_count = surface.sample_tet.shape[1] if with_surface else 0
+        if with_surface:
+            self.sample_tet = upload(surface.sample_tet, "int")
+            self.sample_bary = upload(surface.sample_bary, element_dims=1)
+            self.sample_overhang = upload(surface.sample_overhang, element_dims=1)
+            self.sample_level = upload(surface.sample_level, "int")
+        else:
+            self.sample_tet = zeros((1, 1), "int")
+            self.sample_bary = zeros((1, 1), element=(4,))
+            self.sample_overhang = zeros((1, 1), element=(3,))
+            self.sample_level = zeros(1, "int")
+        self.contact_offset = zeros((N if self.sample_count else 1, n))
+        self.forget_offsets()
         self.place(0.0)
 
-    def allocate_surface_offsets(self, element, state, surface):
-        """Make the embedded surface (hierarchy.tree.EmbeddedSurface, or None) of a body with
-        colliders what touches them, by its samples (see the module). The Simulator calls this
-        after all its other fields: the offline cache keys a kernel by the layouts of the field
-        trees it reads, so bodies without an embedded surface keep their kernels.
-        sample_tet[l, m]: the level-l tet holding sample m; sample_bary[l, m]: the barycentric
-        coordinates there of q, a point of the tet near the sample, and sample_overhang[l, m]
-        the sample's offset from q, both at rest; sample_level[m]: the coarsest level whose
-        active tets use it."""
-        if not self.count or surface is None:
-            return
-        self.has_offsets = True
-        self.element, self.state = element, state
-        levels, samples = surface.sample_tet.shape
-        self.sample_tet = ti.field(ti.i32, (levels, samples))
-        self.sample_tet.from_numpy(surface.sample_tet.astype(np.int32))
-        self.sample_bary = ti.Vector.field(4, float, (levels, samples))
-        self.sample_bary.from_numpy(self.model.as_real(surface.sample_bary))
-        self.sample_overhang = ti.Vector.field(3, float, (levels, samples))   # m, at rest
-        self.sample_overhang.from_numpy(self.model.as_real(surface.sample_overhang))
-        self.sample_level = ti.field(ti.i32, samples)
-        self.sample_level.from_numpy(surface.sample_level.astype(np.int32))
-        self.offset = ti.field(float, (self.model.vertex_count, self.count))   # m, or NO_OFFSET
-        self.forget_offsets()
+    def arrays(self):
+        return {name: value for name, value in vars(self).items() if hasattr(value, "arr")}
+
+    def counts(self):
+        """The body's contact counts, for its counts array (sim.slots.Count)."""
+        return {Count.COLLIDERS: self.collider_count, Count.PATH_MOVING: self.path_moving, Count.HELD: self.has_held,
+                Count.SAMPLES: self.sample_count}
 
     def forget_offsets(self):
         """After the active tets changed: a node's offset from samples its tets no longer hold
         must not stay (each step renews those of the nodes of tets that hold samples)."""
-        if self.has_offsets:
-            self.offset.fill(NO_OFFSET)
+        if self.sample_count:
+            fill(self.contact_offset, NO_OFFSET)
 
     @staticmethod
     def _size(collider):
@@ -133,143 +137,149 @@ class Contact:
         """Upload the colliders' positions and velocities at the ends of ``steps`` steps of dt
         from ``time`` (s); without dt, the positions at ``time`` standing still (a static solve).
         A run without moving colliders needs this once."""
-        if not self.count:
+        if not self.collider_count:
             return
-        rows = min(steps, self.path_position.shape[0]) if dt is not None else 1
-        position = np.empty((self.path_position.shape[0], self.count, 3))
-        velocity = np.zeros_like(position)
+        capacity = self.collider_path.shape[0]
+        rows = min(steps, capacity) if dt is not None else 1
+        path = np.zeros((capacity, self.collider_count, 2, 3))   # position, velocity
         for c, collider in enumerate(self.colliders):
             for k in range(rows):
                 end = time + (k + 1) * dt if dt is not None else time
-                position[k, c] = collider.position(end)
+                path[k, c, 0] = collider.position(end)
                 if dt is not None:   # without a dt the colliders stand still (a static solve)
-                    velocity[k, c] = collider.velocity_at(end, dt)
-            position[rows:, c] = position[rows - 1, c]
-            velocity[rows:, c] = velocity[rows - 1, c]
-        self.path_position.from_numpy(self.model.as_real(position))
-        self.path_velocity.from_numpy(self.model.as_real(velocity))
+                    path[k, c, 1] = collider.velocity_at(end, dt)
+            path[rows:, c] = path[rows - 1, c]
+        self.collider_path.from_numpy(as_real(path))
 
     def forces(self):
         """{name: (3,) N}: the mean force the body exerted on each collider since the last call
         (impulses over the simulated time), then starts a new sum."""
-        if not self.count:
+        if not self.collider_count:
             return {}
         impulse = self.impulse.to_numpy().astype(np.float64).sum(axis=0)
         elapsed = self.impulse_time
-        self.impulse.fill(0.0)
+        fill(self.impulse, 0)
         self.impulse_time = 0.0
         return {c.name: (impulse[k] / elapsed if elapsed > 0 else np.zeros(3)) for k, c in enumerate(self.colliders)}
 
     def reset(self):
-        self.impulse.fill(0.0)
+        fill(self.impulse, 0)
         self.impulse_time = 0.0
+        self.forget_offsets()
         self.place(0.0)
 
-    # ------------------------------------------------------------ in the step
-    @ti.func
-    def _surface(self, c: ti.template(), x, centre):
-        """(signed distance, m, outward normal) of point x from collider c's surface."""
-        depth, normal = 1.0, ti.Vector([0.0, 1.0, 0.0])
-        if ti.static(self.kinds[c] == SPHERE):
-            r = x - centre
-            length = r.norm()
-            depth = length - self.size[c][0]
-            if length > 0.0:
-                normal = r / length
-        elif ti.static(self.kinds[c] == BOX):
-            r = x - centre
-            gap = ti.abs(r) - self.size[c]          # per axis; all negative inside
-            depth = gap.max()
-            if depth < 0.0:   # inside: out through the nearest face
-                axis = 0
-                if gap[1] > gap[axis]:
-                    axis = 1
-                if gap[2] > gap[axis]:
-                    axis = 2
-                normal = ti.Vector([0.0, 0.0, 0.0])
-                normal[axis] = 1.0 if r[axis] >= 0.0 else -1.0
-            elif ti.static(self.has_offsets):   # outside, maybe within an offset: the true distance
-                out = ti.max(gap, 0.0) * ti.math.sign(r)
-                if out.norm() > 0.0:
-                    depth = out.norm()
-                    normal = out / depth
-        else:
-            normal = self.size[c]
-            depth = (x - centre).dot(normal)
-        return depth, normal
 
-    @ti.func
-    def _sample_in_use(self, m):
-        """(active tet, level) of sample m, the tet -1 where its active level is too coarse for it."""
-        t, used_level = -1, 0
-        for level in ti.static(range(self.sample_tet.shape[0])):   # exactly one tet on each path is active
-            if self.state.tet_active[self.sample_tet[level, m]] and self.sample_level[m] <= level:
-                t, used_level = self.sample_tet[level, m], level
-        return t, used_level
+# ------------------------------------------------------------ in the step
+@ti.func
+def collider_surface(kind, size, x, centre, true_box_distance):
+    """(signed distance, m, outward normal) of point x from a collider's surface. Outside a
+    box, the distance to its nearest face's plane unless ``true_box_distance`` (then to the box)."""
+    depth, normal = 1.0, ti.Vector([0.0, 1.0, 0.0])
+    r = x - centre
+    if kind == SPHERE:
+        length = r.norm()
+        depth = length - size[0]
+        if length > 0.0:
+            normal = r / length
+    elif kind == BOX:
+        gap = ti.abs(r) - size          # per axis; all negative inside
+        depth = gap.max()
+        if depth < 0.0:   # inside: out through the nearest face
+            axis = 0
+            if gap[1] > gap[0]:
+                axis = 1
+            if gap[2] > ti.max(gap[0], gap[1]):
+                axis = 2
+            side = ti.select(r >= 0.0, 1.0, -1.0)   # no dynamic indexing: the Vulkan backend rejects it here
+            normal = ti.Vector([ti.select(axis == 0, side[0], 0.0), ti.select(axis == 1, side[1], 0.0),
+                                ti.select(axis == 2, side[2], 0.0)])
+        elif true_box_distance:   # outside, maybe within an offset: the true distance
+            out = ti.max(gap, 0.0) * ti.math.sign(r)
+            if out.norm() > 0.0:
+                depth = out.norm()
+                normal = out / depth
+    else:
+        normal = size
+        depth = r.dot(normal)
+    return depth, normal
 
-    @ti.func
-    def update_offsets(self, step):
-        """Each node's contact offsets (see the module) at the positions before step ``step``,
-        with the colliders where that step ends."""
-        samples = ti.static(self.sample_tet.shape[1])
-        x = ti.static(self.state.x)
-        for m in range(samples):   # the offsets these samples set start from none
-            t, _ = self._sample_in_use(m)
-            if t >= 0:
-                nodes = self.element.tet_nodes[t]
-                for j, c in ti.static(ti.ndrange(self.element.node_count, self.count)):
-                    self.offset[nodes[j], c] = NO_OFFSET
-        for m in range(samples):
-            t, level = self._sample_in_use(m)
-            if t >= 0:
-                nodes = self.element.tet_nodes[t]
-                bary = self.sample_bary[level, m]
-                weight = self.element.shape_values(bary)
-                q = ti.Vector.zero(float, 3)
-                for j in ti.static(range(self.element.node_count)):
-                    q += weight[j] * x[nodes[j]]
-                root = self.model.tet_vertices[self.sample_tet[0, m]]
-                F0 = deformation_gradient(x[root[0]], x[root[1]], x[root[2]], x[root[3]],
-                                          self.model.tet_Dm_inv[self.sample_tet[0, m]])
-                p = q + F0 @ self.sample_overhang[level, m]
-                for c in ti.static(range(self.count)):
-                    row = step if ti.static(self.moving) else 0
-                    _, normal = self._surface(c, p, self.path_position[row, c])
-                    for j in ti.static(range(self.element.node_count)):   # max: the same in any order
-                        if weight[j] > 0.0:   # the nodes that carry it
-                            ti.atomic_max(self.offset[nodes[j], c], (x[nodes[j]] - p).dot(normal))
 
-    @ti.func
-    def apply(self, i, mass, x, v, x_before, dt, step):
-        """(x, v) of free vertex i (lumped mass, kg) after its unconstrained update from
-        x_before to (x, v) in step ``step`` (of dt, s) of the launch: out of every collider with
-        Coulomb friction (impulses recorded), then its held components back where they were."""
-        for c in ti.static(range(self.count)):
-            row = step if ti.static(self.moving) else 0
-            depth, normal = self._surface(c, x, self.path_position[row, c])
-            if ti.static(self.has_offsets):   # a node without an offset takes no part
-                depth = depth - self.offset[i, c] if self.offset[i, c] > 0.5 * NO_OFFSET else 1.0
-            if depth < 0.0:
-                x -= depth * normal
-                wall_velocity = self.path_velocity[row, c]
-                relative = v - wall_velocity
-                approach = relative.dot(normal)
-                if approach < 0.0:
-                    tangential = relative - approach * normal
-                    slip = tangential.norm()
-                    kept = 0.0
-                    if slip > 0.0:
-                        kept = ti.max(0.0, 1.0 - self.mu[c] * (-approach) / slip)
-                    v_after = wall_velocity + kept * tangential
-                    change = v_after - v
-                    # the step moved x with v: friction takes back its share of the tangential move
-                    # (else a stuck node creeps dt^2 x its tangential acceleration a step)
-                    x += dt * (change - change.dot(normal) * normal)
-                    self.impulse[i, c] -= mass * change
-                    v = v_after
-        if ti.static(self.has_held):
-            free = self.free_axes[i]
-            v = free * v
-            x = free * x + (1.0 - free) * x_before
-        return x, v
+@ti.func
+def _sample_in_use(m, tet_active: tpl, sample_tet: tpl, sample_level: tpl):
+    """(active tet, level) of sample m, the tet -1 where its active level is too coarse for it."""
+    t, used_level = -1, 0
+    for level in range(sample_tet.shape[0]):   # exactly one tet on each path is active
+        if tet_active[sample_tet[level, m]] and sample_level[m] <= level:
+            t, used_level = sample_tet[level, m], level
+    return t, used_level
 
+
+@ti.func
+def update_offsets(element: tpl, step, x: tpl, tet_active: tpl, tet_nodes: tpl, tet_Dm_inv: tpl, counts: tpl,
+                   sample_tet: tpl, sample_bary: tpl, sample_overhang: tpl, sample_level: tpl, contact_offset: tpl,
+                   collider_kind: tpl, collider_size: tpl, collider_path: tpl):
+    """Each node's contact offsets (see the module) at the positions before step ``step``, with
+    the colliders where that step ends."""
+    collider_count = counts[Count.COLLIDERS]
+    for m in range(counts[Count.SAMPLES]):   # the offsets these samples set start from none
+        t, _ = _sample_in_use(m, tet_active, sample_tet, sample_level)
+        if t >= 0:
+            nodes = tet_nodes[t]
+            for j in ti.static(range(element.node_count)):
+                for c in range(collider_count):
+                    contact_offset[nodes[j], c] = NO_OFFSET
+    for m in range(counts[Count.SAMPLES]):
+        t, level = _sample_in_use(m, tet_active, sample_tet, sample_level)
+        if t >= 0:
+            nodes = tet_nodes[t]
+            weight = element.shape_values(sample_bary[level, m])
+            q = ti.Vector.zero(float, 3)
+            for j in ti.static(range(element.node_count)):
+                q += weight[j] * x[nodes[j]]
+            root = sample_tet[0, m]
+            corners = tet_nodes[root]
+            F0 = deformation_gradient(x[corners[0]], x[corners[1]], x[corners[2]], x[corners[3]], tet_Dm_inv[root])
+            p = q + F0 @ sample_overhang[level, m]
+            row = step if counts[Count.PATH_MOVING] else 0
+            for c in range(collider_count):
+                _, normal = collider_surface(collider_kind[c], collider_size[c], p, collider_path[row, c, 0], 1)
+                for j in ti.static(range(element.node_count)):   # max: the same in any order
+                    if weight[j] > 0.0:   # the nodes that carry it
+                        ti.atomic_max(contact_offset[nodes[j], c], (x[nodes[j]] - p).dot(normal))
+
+
+@ti.func
+def apply_contact(i, mass, x, v, x_before, dt, step, counts: tpl, collider_kind: tpl, collider_size: tpl,
+                  collider_mu: tpl, collider_path: tpl, impulse: tpl, contact_offset: tpl, free_axes: tpl):
+    """(x, v) of free vertex i (lumped mass, kg) after its unconstrained update from x_before to
+    (x, v) in step ``step`` (of dt, s) of the launch: out of every collider with Coulomb
+    friction (impulses recorded), then its held components back where they were."""
+    row = step if counts[Count.PATH_MOVING] else 0
+    with_samples = counts[Count.SAMPLES] > 0
+    for c in range(counts[Count.COLLIDERS]):
+        depth, normal = collider_surface(collider_kind[c], collider_size[c], x, collider_path[row, c, 0], with_samples)
+        if with_samples:   # a node without an offset takes no part
+            depth = depth - contact_offset[i, c] if contact_offset[i, c] > 0.5 * NO_OFFSET else 1.0
+        if depth < 0.0:
+            x -= depth * normal
+            wall_velocity = collider_path[row, c, 1]
+            relative = v - wall_velocity
+            approach = relative.dot(normal)
+            if approach < 0.0:
+                tangential = relative - approach * normal
+                slip = tangential.norm()
+                kept = 0.0
+                if slip > 0.0:
+                    kept = ti.max(0.0, 1.0 - collider_mu[c] * (-approach) / slip)
+                v_after = wall_velocity + kept * tangential
+                change = v_after - v
+                # the step moved x with v: friction takes back its share of the tangential move
+                # (else a stuck node creeps dt^2 x its tangential acceleration a step)
+                x += dt * (change - change.dot(normal) * normal)
+                impulse[i, c] -= mass * change
+                v = v_after
+    if counts[Count.HELD]:
+        free = free_axes[i]
+        v = free * v
+        x = free * x + (1.0 - free) * x_before
+    return x, v

@@ -1,45 +1,64 @@
-"""The force pass (DESIGN.md 3): strain, stress and nodal forces of every active tet."""
+"""The force pass: strain, stress and nodal forces of the active tets, then their sum per vertex.
+
+Scratch arrays: node_force (T, node_count) 3, N, per active slot and node; f (N,) 3, N, per
+vertex (sim.active_set's CSR gathers it in a fixed order, so sums repeat bitwise).
+"""
 import taichi as ti
 
-from sim.active_set import Count
+from sim.pressure import add_pressure
+from sim.slots import Count
+
+nd = ti.types.ndarray()
+tpl = ti.template()
 
 
-@ti.data_oriented
-class ElementForces:
-    """Scratch of the force pass: node_force (T, node_count) per active slot and node, N;
-    f (N,) the sum per vertex, N; energy, J (a 0-d reduction). pressure: sim.pressure's
-    PressureForces, or None when the scene has no surface pressure."""
+@ti.func
+def sum_over_nodes(element: tpl, i, first_slot, node_values: tpl, active_list: tpl, vertex_node_start: tpl,
+                   vertex_nodes: tpl):
+    """Sum of node_values[k, j] over the (active slot k, node j) pairs on vertex i, k >= first_slot."""
+    per = ti.static(element.node_count)
+    total = ti.Vector.zero(float, 3)
+    for e in range(vertex_node_start[i], vertex_node_start[i + 1]):
+        k = vertex_nodes[e] // per
+        if k >= first_slot:
+            total += node_values[k, vertex_nodes[e] % per]
+    return total
 
-    def __init__(self, model, active, element, pressure=None):
-        self.model, self.active, self.element = model, active, element
-        self.pressure = pressure
-        self.has_pressure = pressure is not None
-        self.node_force = ti.Vector.field(3, float, (model.tet_count, self.element.node_count))
-        self.f = ti.Vector.field(3, float, model.vertex_count)
-        self.energy = ti.field(float, ())
 
-    @ti.func
-    def compute(self):
-        """Element strains (kept in state.tet_strain) and forces, then the sum per vertex."""
-        for k in range(self.active.counts[Count.ACTIVE]):
-            self.element.strain_and_forces(self.active.active_list[k], k, self.node_force)
-            if ti.static(self.has_pressure):
-                self.pressure.add(self.active.active_list[k], k, self.node_force)
-        for n in range(self.active.counts[Count.NEEDED]):
-            i = self.active.needed_list[n]
-            self.f[i] = self.active.sum_over_nodes(i, self.node_force)
+@ti.func
+def force_pass(element: tpl, first_slot, x: tpl, v: tpl, tet_nodes: tpl, tet_Dm_inv: tpl, tet_rest_volume: tpl,
+               tet_constants: tpl, constants_C: tpl, constants_D: tpl, constants_stiffness: tpl, tet_strain: tpl,
+               node_force: tpl, tet_face_load: tpl, pressure_value: tpl, active_list: tpl, counts: tpl,
+               needed_list: tpl, vertex_node_start: tpl, vertex_nodes: tpl, f: tpl):
+    """Element strains (kept in tet_strain) and forces of the active slots from ``first_slot`` on,
+    surface pressures included, then the sum per needed vertex into f."""
+    for k in range(first_slot, counts[Count.ACTIVE]):
+        t = active_list[k]
+        element.forces(t, k, 1.0, x, v, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C,
+                       constants_D, constants_stiffness, tet_strain, node_force)
+        if counts[Count.PRESSURES] > 0:
+            add_pressure(element, t, k, x, tet_nodes, tet_face_load, pressure_value, node_force)
+    for n in range(counts[Count.NEEDED]):
+        i = needed_list[n]
+        f[i] = sum_over_nodes(element, i, first_slot, node_force, active_list, vertex_node_start, vertex_nodes)
 
-    @ti.kernel
-    def compute_kernel(self):
-        self.compute()
 
-    @ti.kernel
-    def _elastic_energy(self):
-        self.energy[None] = 0.0
-        for k in range(self.active.counts[Count.ACTIVE]):
-            self.energy[None] += self.element.energy(self.active.active_list[k])
+@ti.kernel
+def compute_forces(element: ti.template(), x: nd, v: nd, tet_nodes: nd, tet_Dm_inv: nd, tet_rest_volume: nd,
+                   tet_constants: nd, constants_C: nd, constants_D: nd, constants_stiffness: nd, tet_strain: nd,
+                   node_force: nd, tet_face_load: nd, pressure_value: nd, active_list: nd, counts: nd,
+                   needed_list: nd, vertex_node_start: nd, vertex_nodes: nd, f: nd):
+    """The force pass alone (tests and tools)."""
+    force_pass(element, 0, x, v, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D,
+               constants_stiffness, tet_strain, node_force, tet_face_load, pressure_value, active_list, counts,
+               needed_list, vertex_node_start, vertex_nodes, f)
 
-    def elastic_energy(self):
-        """StVK strain energy of the active set, J (no inversion treatment)."""
-        self._elastic_energy()
-        return float(self.energy[None])
+
+@ti.kernel
+def elastic_energy(element: ti.template(), x: nd, tet_nodes: nd, tet_Dm_inv: nd, tet_rest_volume: nd,
+                   tet_constants: nd, constants_C: nd, active_list: nd, counts: nd) -> float:
+    """StVK strain energy of the active set, J (no inversion treatment)."""
+    total = 0.0
+    for k in range(counts[Count.ACTIVE]):
+        total += element.energy(active_list[k], x, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C)
+    return total

@@ -1,12 +1,14 @@
-"""The model: what never changes during a run, uploaded once (DESIGN.md 4.2, 6).
+"""The model: what never changes during a run, uploaded once (docs/method.md).
 
-Every level of the tree lives in the same flat fields; ``level_vertex_start`` and
-the tets' ``tet_level`` say which rows belong to which level.
+Every level of the tree lives in the same flat arrays; ``level_vertex_start`` and the tets'
+``tet_level`` say which rows belong to which level. T tets, N vertices, K distinct
+constants, V vertex levels (one more than the element levels for quadratic elements).
 """
 from dataclasses import dataclass
 
 import numpy as np
-import taichi as ti
+
+from sim.arrays import as_real, upload
 
 # A strain range wider than this counts as unbounded (the finest level has no condition).
 UNBOUNDED = 1e30
@@ -32,103 +34,80 @@ class Constants:
         return Constants(inverse.astype(np.int32).reshape(-1), C[first], D[first], lower[first], upper[first])
 
 
-CONSTANTS_MIN_ROWS = 8
+def vertex_constraints(tree):
+    """(masters (N, m) int32, weights (N, m)) of each vertex's hanging constraint: its value
+    when it hangs is sum_j weights[j] q[masters[j]]. Linear elements: the parent edge's ends,
+    half each; quadratic: the coarse element's quadratic trace (hierarchy.tree)."""
+    if tree.quadratic:
+        return tree.vertex_master, tree.vertex_master_weight
+    return tree.vertex_parent_edge, np.where(tree.vertex_parent_edge >= 0, 0.5, 0.0)
 
 
-def constants_capacity(rows):
-    """Rows the constants tables get: the next power of two, at least CONSTANTS_MIN_ROWS.
-    Taichi compiles a kernel per field layout, so bodies that differ only in how many distinct
-    constants they have (one material or two, a regular or a jittered mesh: the fuzzer's
-    random scenes, the tests' laminates) share compiled kernels; the extra rows are never read."""
-    return max(CONSTANTS_MIN_ROWS, 1 << max(rows - 1, 0).bit_length())
-
-
-def real_dtype():
-    """The numpy dtype of the float fields under the current ti.init (f32 or f64)."""
-    return np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
-
-
-@ti.data_oriented
 class Model:
-    """The static fields of one body: the tree, rest shapes, constants, masses, fixed vertices.
+    """The static arrays of one body: the tree, rest shapes, constants, masses, fixed vertices.
 
     tree: hierarchy.tree.Hierarchy; constants: Constants; tet_density: (T,) kg/m^3;
-    fixed: (N,) bool, vertices held at their rest positions.
+    fixed: (N,) bool, vertices held at their rest positions. Arrays:
+      tet_nodes (T,) node_count ints: its vertices in the element's order (corners first);
+      tet_level, tet_parent (-1 at level 0), tet_first_child (-1 at the finest; children
+        contiguous), tet_constants (a row of the constants tables) (T,) ints;
+      tet_rest_volume (T,) m^3; tet_Dm_inv (T,) 3x3, 1/m; tet_mass (T,) kg, rho V;
+      constants_C, constants_D (K,) 6x6, Pa and Pa s; constants_range (K, 2) 6: the Voigt
+        admissible Green strain, its lower then upper bound; constants_stiffness (K,) Pa, the
+        largest eigenvalue of C;
+      vertex_rest (N,) 3, m; vertex_parent_edge (N,) 2 ints (-1 at level 0); vertex_level,
+        vertex_fixed (N,) ints; vertex_master, vertex_master_weight (N,) m: the hanging
+        constraint (vertex_constraints); level_vertex_start (V + 1,) ints.
     """
 
     def __init__(self, tree, constants, tet_density, fixed):
         self.tree = tree
-        self.level_count = tree.level_count
-        self.tet_count, self.vertex_count = tree.tet_count, tree.vertex_count
-        self.real_dtype = real_dtype()
-        T, N = tree.tet_count, tree.vertex_count
-        K = constants_capacity(len(constants.C))
-        self.tet_vertices = ti.Vector.field(4, ti.i32, T)       # vertex indices, positively oriented
-        self.tet_level = ti.field(ti.i32, T)
-        self.tet_parent = ti.field(ti.i32, T)                    # -1 at level 0
-        self.tet_first_child = ti.field(ti.i32, T)               # -1 at the finest level; children contiguous
-        self.tet_rest_volume = ti.field(float, T)                # m^3
-        self.tet_Dm_inv = ti.Matrix.field(3, 3, float, T)        # 1/m
-        self.tet_mass = ti.field(float, T)                       # kg, rho V
-        self.tet_constants = ti.field(ti.i32, T)                 # row of the constants tables
-        self.constants_C = ti.Matrix.field(6, 6, float, K)       # Pa
-        self.constants_D = ti.Matrix.field(6, 6, float, K)       # Pa s
-        self.constants_lower = ti.Vector.field(6, float, K)      # admissible Green strain, Voigt
-        self.constants_upper = ti.Vector.field(6, float, K)
-        self.constants_stiffness = ti.field(float, K)            # Pa, largest eigenvalue of C
-        self.vertex_rest = ti.Vector.field(3, float, N)          # m
-        self.vertex_parent_edge = ti.Vector.field(2, ti.i32, N)  # -1 at level 0
-        self.vertex_level = ti.field(ti.i32, N)
-        self.vertex_fixed = ti.field(ti.i32, N)
-        self.level_vertex_start = ti.field(ti.i32, len(tree.level_vertex_start))
         self.quadratic = tree.quadratic
-        self.vertex_level_count = tree.vertex_level_count          # one more than level_count if quadratic
-        if self.quadratic:
-            self.tet_nodes = ti.Vector.field(10, ti.i32, T)      # corners, then edge nodes 01, 02, 03, 12, 13, 23
-            # a vertex's quadratic interpolation from its grandparent: hanging constraint and refinement value
-            self.vertex_master = ti.Vector.field(10, ti.i32, N)
-            self.vertex_master_weight = ti.Vector.field(10, float, N)
+        self.level_count, self.vertex_level_count = tree.level_count, tree.vertex_level_count
+        self.tet_count, self.vertex_count = tree.tet_count, tree.vertex_count
         self.fixed = np.asarray(fixed, dtype=bool)
-        self._upload(tree, constants, tet_density)
-
-    def as_real(self, a):
-        """``a`` as a contiguous array of the fields' float type, ready for from_numpy."""
-        return np.ascontiguousarray(a, dtype=self.real_dtype)
+        self.tet_nodes = upload(tree.tet_nodes if tree.quadratic else tree.tet_vertices, "int", 1)
+        self.tet_level = upload(tree.tet_level, "int")
+        self.tet_parent = upload(tree.tet_parent, "int")
+        self.tet_first_child = upload(tree.tet_first_child, "int")
+        self.tet_rest_volume = upload(tree.tet_rest_volume)
+        self.tet_Dm_inv = upload(tree.tet_Dm_inv, element_dims=2)
+        self.tet_mass = upload(tet_density * tree.tet_rest_volume)
+        self.tet_constants = upload(constants.tet_constants, "int")
+        self.vertex_rest = upload(tree.vertex_rest, element_dims=1)
+        self.vertex_parent_edge = upload(tree.vertex_parent_edge, "int", 1)
+        self.vertex_level = upload(tree.vertex_level, "int")
+        self.vertex_fixed = upload(self.fixed, "int")
+        masters, weights = vertex_constraints(tree)
+        self.vertex_master = upload(masters, "int", 1)
+        self.vertex_master_weight = upload(weights, element_dims=1)
+        self.level_vertex_start = upload(tree.level_vertex_start, "int")
+        self.upload_constants(constants)
 
     def upload_constants(self, constants):
-        """The tables' rows from a Constants of the same body (the padding rows repeat the last)."""
-        rows = np.arange(self.constants_C.shape[0]).clip(max=len(constants.C) - 1)
-        self.constants_C.from_numpy(self.as_real(constants.C[rows]))
-        self.constants_D.from_numpy(self.as_real(constants.D[rows]))
-        self.constants_lower.from_numpy(self.as_real(np.maximum(constants.lower[rows], -UNBOUNDED)))
-        self.constants_upper.from_numpy(self.as_real(np.minimum(constants.upper[rows], UNBOUNDED)))
-        self.constants_stiffness.from_numpy(self.as_real(np.linalg.eigvalsh(constants.C[rows]).max(axis=1)))
+        """The constants tables from a Constants of the same body (tests change a body's materials so)."""
+        self.constants_C = upload(constants.C, element_dims=2)
+        self.constants_D = upload(constants.D, element_dims=2)
+        self.constants_range = upload(np.stack([np.maximum(constants.lower, -UNBOUNDED),
+                                                np.minimum(constants.upper, UNBOUNDED)], axis=1), element_dims=1)
+        self.constants_stiffness = upload(np.linalg.eigvalsh(constants.C).max(axis=1))
+
+    def set_upper_bounds(self, upper):
+        """The upper bounds of every row's admissible strain to ``upper`` (6,) (tests: an empty
+        range, which every strain fails)."""
+        bounds = self.constants_range.to_numpy()
+        bounds[:, 1] = upper
+        self.constants_range.from_numpy(bounds)
 
     def set_one_material(self, C, D=None):
         """Every row to stiffness C (and viscosity D, if given), 6x6 each: for bodies of one
-        material, so that one compiled body serves several materials (the tests)."""
+        material, so that one body serves several materials (the tests)."""
         rows = self.constants_C.shape[0]
-        self.constants_C.from_numpy(self.as_real(np.broadcast_to(C, (rows, 6, 6))))
+        self.constants_C.from_numpy(as_real(np.broadcast_to(C, (rows, 6, 6))))
         if D is not None:
-            self.constants_D.from_numpy(self.as_real(np.broadcast_to(D, (rows, 6, 6))))
-        self.constants_stiffness.from_numpy(self.as_real(np.full(rows, np.linalg.eigvalsh(C).max())))
+            self.constants_D.from_numpy(as_real(np.broadcast_to(D, (rows, 6, 6))))
+        self.constants_stiffness.from_numpy(as_real(np.full(rows, np.linalg.eigvalsh(C).max())))
 
-    def _upload(self, tree, constants, tet_density):
-        self.tet_vertices.from_numpy(tree.tet_vertices)
-        self.tet_level.from_numpy(tree.tet_level)
-        self.tet_parent.from_numpy(tree.tet_parent)
-        self.tet_first_child.from_numpy(tree.tet_first_child)
-        self.tet_rest_volume.from_numpy(self.as_real(tree.tet_rest_volume))
-        self.tet_Dm_inv.from_numpy(self.as_real(tree.tet_Dm_inv))
-        self.tet_mass.from_numpy(self.as_real(tet_density * tree.tet_rest_volume))
-        self.tet_constants.from_numpy(constants.tet_constants)
-        self.upload_constants(constants)
-        self.vertex_rest.from_numpy(self.as_real(tree.vertex_rest))
-        self.vertex_parent_edge.from_numpy(tree.vertex_parent_edge)
-        self.vertex_level.from_numpy(tree.vertex_level)
-        self.vertex_fixed.from_numpy(self.fixed.astype(np.int32))
-        self.level_vertex_start.from_numpy(tree.level_vertex_start)
-        if self.quadratic:
-            self.tet_nodes.from_numpy(tree.tet_nodes)
-            self.vertex_master.from_numpy(tree.vertex_master)
-            self.vertex_master_weight.from_numpy(self.as_real(tree.vertex_master_weight))
+    def arrays(self):
+        """{name: ndarray} of the model, for binding kernels (sim.launch)."""
+        return {name: value for name, value in vars(self).items() if hasattr(value, "arr")}

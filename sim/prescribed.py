@@ -10,6 +10,7 @@ ends of up to PATH_CAPACITY steps go to the device before a launch.
 import numpy as np
 import taichi as ti
 
+from sim.arrays import as_real, upload, zeros
 from sim.colliders import _scene_error, evaluate
 from sim.contact import PATH_CAPACITY
 
@@ -49,26 +50,24 @@ def displacement_at(displacement, t, label):
     return evaluate(label, displacement, t, "displacement (3,) m")
 
 
-@ti.data_oriented
 class Prescribed:
-    """groups: prescribed_groups' list. vertex, group (M,): the moved vertices and their entry;
-    path_displacement, path_velocity (PATH_CAPACITY, G): each entry's u and u' at the ends of
-    the launch's steps."""
+    """groups: prescribed_groups' list. Arrays: prescribed_vertex (M,) 2 ints: a moved vertex and
+    its entry, prescribed_count M of them (counts[PRESCRIBED]); prescribed_path (PATH_CAPACITY,
+    G, 2) 3: each entry's u (m) and u' (m/s) at the ends of the launch's steps."""
 
     def __init__(self, model, state, groups):
         self.model, self.state = model, state
         self.displacements = [displacement for _, displacement in groups]
         self.count = len(groups)
-        vertices = np.concatenate([v for v, _ in groups]) if groups else np.zeros(1, np.int32)
-        owners = np.concatenate([np.full(len(v), k) for k, (v, _) in enumerate(groups)]) if groups else np.zeros(1)
-        self.vertex_count = len(vertices) if groups else 0
-        self.vertex = ti.field(ti.i32, len(vertices))
-        self.group = ti.field(ti.i32, len(vertices))
-        self.vertex.from_numpy(vertices.astype(np.int32))
-        self.group.from_numpy(owners.astype(np.int32))
+        vertices = np.concatenate([v for v, _ in groups]) if groups else np.zeros(0, np.int32)
+        owners = np.concatenate([np.full(len(v), k) for k, (v, _) in enumerate(groups)]) if groups else np.zeros(0)
+        self.prescribed_count = len(vertices)
+        self.prescribed_vertex = upload(np.stack([vertices, owners], axis=1).reshape(-1, 2), "int", 1)
         rows = PATH_CAPACITY if self.count else 1
-        self.path_displacement = ti.Vector.field(3, float, (rows, max(self.count, 1)))
-        self.path_velocity = ti.Vector.field(3, float, (rows, max(self.count, 1)))
+        self.prescribed_path = zeros((rows, max(self.count, 1), 2), element=(3,))
+
+    def arrays(self):
+        return dict(prescribed_vertex=self.prescribed_vertex, prescribed_path=self.prescribed_path)
 
     def at(self, k, t):
         return displacement_at(self.displacements[k], t, f"Simulation.prescribed[{k}]")
@@ -79,39 +78,41 @@ class Prescribed:
         if not self.count:
             return
         rows = min(steps, PATH_CAPACITY) if dt is not None else 1
-        displacement = np.empty((self.path_displacement.shape[0], self.count, 3))
-        velocity = np.zeros_like(displacement)
+        path = np.zeros((self.prescribed_path.shape[0], self.count, 2, 3))   # displacement, velocity
         for g in range(self.count):
             for k in range(rows):
                 end = time + (k + 1) * dt if dt is not None else time
-                displacement[k, g] = self.at(g, end)
+                path[k, g, 0] = self.at(g, end)
                 if dt is not None:
-                    velocity[k, g] = (displacement[k, g] - self.at(g, end - dt)) / dt
-            displacement[rows:, g] = displacement[rows - 1, g]
-            velocity[rows:, g] = velocity[rows - 1, g]
-        self.path_displacement.from_numpy(self.model.as_real(displacement))
-        self.path_velocity.from_numpy(self.model.as_real(velocity))
-
-    @ti.func
-    def apply(self, step):
-        """The moved vertices where the path puts them at the end of step ``step`` of the launch."""
-        for k in range(self.vertex_count):
-            i, g = self.vertex[k], self.group[k]
-            self.state.x[i] = self.model.vertex_rest[i] + self.path_displacement[step, g]
-            self.state.v[i] = self.path_velocity[step, g]
-
-    @ti.kernel
-    def _apply_first(self):
-        self.apply(0)
+                    path[k, g, 1] = (path[k, g, 0] - self.at(g, end - dt)) / dt
+            path[rows:, g] = path[rows - 1, g]
+        self.prescribed_path.from_numpy(as_real(path))
 
     def reset(self):
         """The moved vertices at u(0) with the velocity u'(0) (a forward difference over
         START_STEP, in float64 on the host): the first step's viscous stress sees the path's
         own velocity, not a jump from rest."""
         if self.count:
-            rows = self.path_displacement.shape[0]
+            rows = self.prescribed_path.shape[0]
             start = np.array([self.at(g, 0.0) for g in range(self.count)])
             velocity = (np.array([self.at(g, START_STEP) for g in range(self.count)]) - start) / START_STEP
-            self.path_displacement.from_numpy(self.model.as_real(np.broadcast_to(start, (rows,) + start.shape)))
-            self.path_velocity.from_numpy(self.model.as_real(np.broadcast_to(velocity, (rows,) + start.shape)))
-            self._apply_first()
+            path = np.stack([start, velocity], axis=1)   # (G, 2, 3)
+            self.prescribed_path.from_numpy(as_real(np.broadcast_to(path, (rows,) + path.shape)))
+            _apply_first(self.prescribed_count, self.prescribed_vertex, self.prescribed_path, self.model.vertex_rest,
+                         self.state.x, self.state.v)
+
+
+@ti.func
+def apply_prescribed(step, prescribed_count, prescribed_vertex: ti.template(), prescribed_path: ti.template(),
+                     vertex_rest: ti.template(), x: ti.template(), v: ti.template()):
+    """The moved vertices where the path puts them at the end of step ``step`` of the launch."""
+    for k in range(prescribed_count):
+        i, g = prescribed_vertex[k][0], prescribed_vertex[k][1]
+        x[i] = vertex_rest[i] + prescribed_path[step, g, 0]
+        v[i] = prescribed_path[step, g, 1]
+
+
+@ti.kernel
+def _apply_first(prescribed_count: ti.i32, prescribed_vertex: ti.types.ndarray(), prescribed_path: ti.types.ndarray(),
+                 vertex_rest: ti.types.ndarray(), x: ti.types.ndarray(), v: ti.types.ndarray()):
+    apply_prescribed(0, prescribed_count, prescribed_vertex, prescribed_path, vertex_rest, x, v)

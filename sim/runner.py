@@ -16,7 +16,6 @@ from sim.colliders import PointLoad, SurfacePressure, check_start_clear, held_co
 from sim.scene import SceneError, fixed_mask
 from sim.model import Constants
 from sim.prescribed import prescribed_groups
-from sim.pressure import pressure_faces
 from sim.simulator import Simulator, TimeStepping
 from sim.switching import SwitchingOptions
 from sim.surface import SurfaceBuilder, embedded_positions
@@ -128,10 +127,10 @@ def _switching_options(levels, finest_allowed):
 
 
 class Run:
-    """One scene, ready to step. mode and levels come from scene.levels; poke: the body can be
-    pulled by a spring on one vertex (``pull``: the interactive window's mouse)."""
+    """One scene, ready to step. mode and levels come from scene.levels. The body can be pulled
+    by a spring on one vertex (``pull``: the interactive window's mouse)."""
 
-    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print, poke=False):
+    def __init__(self, scene, scene_dir=".", cache_dir=DEFAULT_CACHE, log=print):
         self.scene = scene
         self.log = log
         levels = scene.levels
@@ -171,9 +170,7 @@ class Run:
                              held=held_components(sim_options.fixed_components, tree.vertex_rest),
                              initial_velocity=sim_options.initial_velocity,
                              switching=switching, switch_interval=levels.switch_interval,
-                             time_stepping=time_stepping, loads=poke or bool(point_loads),
-                             pressure_faces=pressure_faces(tree, pressures) if pressures else None,
-                             pressure_count=len(pressures),
+                             time_stepping=time_stepping, pressures=pressures,
                              prescribed=prescribed_groups(sim_options.prescribed, tree.vertex_rest))
         level0 = tree.vertex_rest[:tree.level_vertex_start[1]]
         self.loads = [(load, load.vertices(level0)) for load in point_loads]
@@ -431,12 +428,10 @@ class Run:
         forces, and the surface pressures at the current time."""
         if self.pressures:
             self.sim.pressure.set([pressure.at(self.time) for pressure in self.pressures])
-        if not self.sim.loads:
-            return
         force = self._poke_force.copy()
         for load, vertices in self.loads:
             force[vertices] += load.at(self.time) / len(vertices)
-        self.sim.external_force.from_numpy(self.sim.model.as_real(force))
+        self.sim.set_external_force(force)
 
     # ------------------------------------------------------------ what a viewer needs
     def surface(self, embedded=True):
@@ -462,5 +457,5 @@ class Run:
 
     def tet_strain_magnitude(self):
         """(T,) Frobenius norm of each tet's Green strain tensor (last force pass)."""
-        e = self.sim.state.tet_strain.to_numpy()
+        e = self.sim.tet_strain()
         return np.sqrt(np.sum(e[:, :3] ** 2, axis=1) + 0.5 * np.sum(e[:, 3:] ** 2, axis=1))

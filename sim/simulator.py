@@ -1,15 +1,17 @@
-"""The run time of one body: the model, the state and the kernels that step it (DESIGN.md 6).
+"""The run time of one body: its arrays and the kernels that step it (docs/method.md).
 
 The parts, each in its own module:
   sim.model       Model: what never changes (tree, rest shapes, constants, masses)
   sim.state       State: positions, velocities, the active cut, strains
   sim.elements    the element order (node lists, mass fractions, strain and forces)
   sim.active_set  ActiveSet: lists, CSR, hanging vertices, lumped masses
-  sim.forces      ElementForces: the force pass
+  sim.forces      the force pass
   sim.switching   LevelSwitcher: paper 5's refine and coarsen marks
   sim.contact     Contact: colliders (the ground among them) and held components
-``Simulator._step`` reads as the table of contents of one step; ``advance_to`` takes the steps
-between switching passes, several a launch on the CPU when the active set is small.
+  sim.step        one step, and the kernel that takes steps
+Every kernel is compiled once for every body (sim.launch binds a body's arrays to it).
+``advance_to`` takes the steps between switching passes, several a launch on the CPU when
+the active set is small.
 """
 import math
 import os
@@ -17,26 +19,28 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import taichi as ti
 
-from sim.active_set import ActiveSet, Count
+from sim import active_set, forces, step, switching
+from sim.active_set import ActiveSet
+from sim.arrays import as_real, fill, zeros
+from sim.backend import current_arch_name
 from sim.contact import PATH_CAPACITY, Contact
 from sim.elements import LinearTet, QuadraticTet
-from sim.forces import ElementForces
+from sim.kernel_stamp import announce_compiling
+from sim.launch import Launch
 from sim.model import Model
 from sim.prescribed import Prescribed
-from sim.pressure import PressureForces
+from sim.pressure import Pressure
+from sim.slots import Count, Parameter, Sum
 from sim.state import State
-from sim.switching import NO_SWITCH, LevelSwitcher, SwitchResult, Tally
-from sim.timestep import equal_steps
+from sim.switching import NO_SWITCH, LevelSwitcher, Switch, SwitchResult
 
 # Active tets up to which a CPU run takes its steps serially, several per launch: below it a
-# launch (~60 us) and a thread-pool hand-off per loop (~15 us) cost more than the second thread
-# gains (measured here: 24 tets 14 us a step serial vs 127 us parallel, 1536 tets 1000 vs 626 us).
-# $ADAPTIVE_FEM_SERIAL_MAX overrides it; 0: a launch a step always (the tests, which then compile
-# one variant of each kernel; tests/test_bitwise.py checks that both give the same bits).
+# launch and the thread pool's hand-offs cost more than the second thread gains (bench/run.py:
+# step_overhead). $ADAPTIVE_FEM_SERIAL_MAX overrides it; 0: one parallel launch a step always.
 SERIAL_MAX_ACTIVE = 600
 SERIAL_ENV = "ADAPTIVE_FEM_SERIAL_MAX"
+NEVER = 2 ** 30   # a first_pass no launch reaches
 
 
 def serial_max_active():
@@ -53,7 +57,7 @@ def serial_max_active():
 @dataclass(frozen=True)
 class TimeStepping:
     """How long a step is. dt: a fixed step, s; None picks dt_safety x level_dt_limit[L]
-    for the finest active level L (DESIGN 8: coarse runs take longer steps)."""
+    for the finest active level L (coarse runs take longer steps)."""
     level_dt_limit: np.ndarray
     dt: float | None = None
     dt_safety: float = 0.4
@@ -95,64 +99,128 @@ class StaticResult:
     coarsened: int = 0
 
 
-@ti.data_oriented
 class Simulator:
     """One body stepped by kernels over all levels of its tree.
 
     tree: hierarchy.tree.Hierarchy; constants: sim.model.Constants; tet_density: (T,) kg/m^3;
     fixed: (N,) bool; gravity (3,) m/s^2; damping: mass-proportional, 1/s; colliders: a sequence
     of sim.colliders' colliders (the ground is a PlaneCollider); held: (N, 3) bool displacement
-    components held at rest, or None; loads: whether external_force (N, 3) N, a force per vertex
-    the host sets (point loads, the window's poke), is applied; pressure_faces (T, 4) int, the
-    index of the surface pressure on each tet face or -1, of pressure_count (sim.pressure), whose
+    components held at rest, or None; external_force (N, 3) N, a force per vertex the host sets
+    (point loads, the window's poke: set_external_force); pressures: the SurfacePressures, whose
     values the host sets (Simulator.pressure.set); prescribed: sim.prescribed.prescribed_groups()
-    (vertex indices, displacement) of fixed vertices moved along paths; initial_velocity (3,) m/s; switching:
-    sim.switching.SwitchingOptions, or None for a run that never switches; switch_interval:
-    steps between switching passes; time_stepping: TimeStepping (needed by ``step`` only).
+    (vertex indices, displacement) of fixed vertices moved along paths; initial_velocity (3,)
+    m/s; switching: sim.switching.SwitchingOptions, or None for a run that never switches;
+    switch_interval: steps between switching passes; time_stepping: TimeStepping (needed by
+    ``step`` only).
     """
 
     def __init__(self, tree, constants, tet_density, fixed, gravity=(0.0, -9.81, 0.0), damping=0.0,
-                 colliders=(), held=None, initial_velocity=(0.0, 0.0, 0.0),
-                 switching=None, switch_interval=1, time_stepping=None, loads=False, pressure_faces=None,
-                 pressure_count=0, prescribed=()):
+                 colliders=(), held=None, initial_velocity=(0.0, 0.0, 0.0), switching=None, switch_interval=1,
+                 time_stepping=None, pressures=(), prescribed=()):
         self.tree = tree
+        self.element = QuadraticTet if tree.quadratic else LinearTet   # the element order follows the tree
         self.model = Model(tree, constants, tet_density, fixed)
-        self.state = State(self.model, initial_velocity)
-        # The element order follows the tree: a quadratic tree has the edge nodes.
-        self.element = (QuadraticTet if tree.quadratic else LinearTet)(self.model, self.state)
-        self.active = ActiveSet(self.model, self.state, self.element)
-        # pressure_faces (T, 4): sim.pressure's index per tet face, of pressure_count pressures
-        self.pressure = (PressureForces(self.model, self.state, self.element, pressure_faces, pressure_count)
-                         if pressure_count else None)
-        self.forces = ElementForces(self.model, self.active, self.element, self.pressure)
-        self.switcher = LevelSwitcher(self.model, self.state, self.active, self.element)
-        self.contact = Contact(self.model, colliders, held)
+        self.state = State(self.model, self.element, initial_velocity)
+        self.active = ActiveSet(self.model, self.element)
+        self.pressure = Pressure(tree, pressures)
+        self.contact = Contact(self.model, colliders, held, tree.surface)
         self.prescribed = Prescribed(self.model, self.state, prescribed)
-        # a field, not a Python float the kernels would compile in: scenes differing in it share kernels
-        self.damping = ti.field(float, ())
-        self.damping[None] = float(damping)
-        self.loads = bool(loads)
-        self.external_force = ti.Vector.field(3, float, self.model.vertex_count if self.loads else 1)
-        self.gravity = ti.Vector.field(3, float, ())             # m/s^2, a field so tests can change it
-        self.gravity[None] = list(gravity)
-        self.switching = switching
+        self.switcher = LevelSwitcher(self.model, self.element)
+        N = tree.vertex_count
+        self.scratch = dict(node_force=zeros((tree.tet_count, self.element.node_count), element=(3,)),
+                            f=zeros(N, element=(3,)), external_force=zeros(N, element=(3,)),
+                            velocity_before=zeros(N, element=(3,)),
+                            parameters=zeros(len(Parameter)), reductions=zeros(len(Sum)))
+        self.gravity, self.damping = np.asarray(gravity, dtype=np.float64), float(damping)
+        self._switching = switching
         self.switch_interval = int(switch_interval)
         self.time_stepping = time_stepping
         self.time = 0.0
         self.step_count = 0
         self.finest_active_level = 0
+        self.active_count = 0
+        self.last_dt = 0.0
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
         self.passes_in_launch = 0   # passes whose marks ran inside a serial launch: not in switch_seconds
         self._last_pass_step = -1   # the step count of the last pass, so none runs twice
-        # the static solve's scratch: velocities before a step; sums of residual^2, acting^2, kinetic energy
-        self.velocity_before = ti.Vector.field(3, float, self.model.vertex_count)
-        self.relax_sums = ti.field(float, 3)
-        self.previous_kinetic = ti.field(float, ())
-        self.active_count = 0
+        cpu = current_arch_name() in ("x64", "arm64")
         # the serial path only on the CPU: on a GPU it would run on one thread
-        self.serial_max_active = serial_max_active() if ti.lang.impl.current_cfg().arch == ti.cpu else 0
-        self.switcher.allocate_own_node_strain()   # last of all fields (see there), with the offsets
-        self.contact.allocate_surface_offsets(self.element, self.state, tree.surface)
+        self.serial_max_active = serial_max_active() if cpu else 0
+        self.serial_rebuild = cpu   # a rebuild's loops handed to the CPU's thread pool cost more than their work
+        announce_compiling(self.element.name)
+        self.bind()
+        self._upload_parameters()
+
+    # ------------------------------------------------------------ arrays and kernels
+    def arrays(self):
+        """{name: ndarray} of every array of the body: what its kernels' parameters are named after."""
+        named = {}
+        for part in (self.model.arrays(), self.state.arrays(), self.active.arrays(), self.pressure.arrays(),
+                     self.contact.arrays(), self.prescribed.arrays(), self.switcher.arrays(), self.scratch):
+            clash = named.keys() & part.keys()
+            assert not clash, f"arrays named twice: {clash}"
+            named.update(part)
+        return named
+
+    def bind(self):
+        """The body's kernels, bound to its arrays (again after an array was replaced)."""
+        arrays = dict(self.arrays(), element=self.element)
+        self.kernels = dict(
+            advance_serial=Launch(step.advance, dict(arrays, serial=True)),
+            advance_parallel=Launch(step.advance, dict(arrays, serial=False)),
+            mark=Launch(switching.mark, arrays),
+            apply=Launch(switching.apply, dict(arrays, serial=self.serial_rebuild)),
+            rebuild=Launch(active_set.rebuild, dict(arrays, serial=self.serial_rebuild)),
+            compute_forces=Launch(forces.compute_forces, arrays),
+            elastic_energy=Launch(forces.elastic_energy, arrays),
+            resolve_hanging=Launch(active_set.resolve_hanging_kernel, arrays),
+            gather_to_masters=Launch(active_set.gather_to_masters_kernel, arrays))
+
+    def _upload_parameters(self):
+        """The scene values and switching options the kernels read (sim.slots)."""
+        values = np.zeros(len(Parameter))
+        values[[Parameter.GRAVITY_X, Parameter.GRAVITY_Y, Parameter.GRAVITY_Z]] = self.gravity
+        values[Parameter.DAMPING] = self.damping
+        if self._switching is not None:
+            for slot, value in self._switching.parameters().items():
+                values[slot] = value
+        self.scratch["parameters"].from_numpy(as_real(values))
+        counts = self.active.counts.to_numpy()
+        fixed = dict(self.contact.counts())
+        fixed.update({Count.PRESCRIBED: self.prescribed.prescribed_count, Count.PRESSURES: self.pressure.pressure_count,
+                      Count.MAX_LEVEL: self._switching.max_level if self._switching is not None else 0})
+        for slot, value in fixed.items():
+            counts[slot] = value
+        self.active.counts.from_numpy(counts)
+
+    @property
+    def switching(self):
+        """The run's SwitchingOptions, or None (it never switches)."""
+        return self._switching
+
+    @switching.setter
+    def switching(self, options):
+        self._switching = options
+        self._upload_parameters()
+
+    def set_gravity(self, gravity):
+        """Gravity (3,) m/s^2 from now on (tests)."""
+        self.gravity = np.asarray(gravity, dtype=np.float64)
+        self._upload_parameters()
+
+    def set_external_force(self, force):
+        """The external force on each vertex (N, 3) N, held until set again."""
+        self.scratch["external_force"].from_numpy(as_real(force))
+
+    @property
+    def external_force(self):
+        return self.scratch["external_force"]
+
+    def set_constants(self, constants):
+        """Other constants tables for this body's tets (sim.model.Constants of the same tree; tests)."""
+        self.model.upload_constants(constants)
+        self.model.tet_constants.from_numpy(constants.tet_constants)
+        self.bind()
 
     # ------------------------------------------------------------ stepping
     def step(self, dt_limit=math.inf):
@@ -169,9 +237,11 @@ class Simulator:
         steps and a short last one: sim.timestep.equal_steps), with a switching pass before
         every switch_interval-th step, as ``step`` would. Returns (steps taken, SwitchResult
         summed over the passes). The steps with one dt between two passes go to the device
-        together: on the CPU a small active set takes them in one serial launch (advance_serial),
-        since a launch costs more than a step of a few hundred elements; else one launch a step.
-        Steps of the same dt from one call to the next are what keeps the energy bounded."""
+        together: on the CPU a small active set takes them in one serial launch, passes
+        included; else one launch a step. Steps of the same dt from one call to the next are
+        what keeps the energy bounded."""
+        from sim.timestep import equal_steps
+
         taken, refined, coarsened = 0, 0, 0
         limit, left = None, 0   # the dt limit the rest of the interval is split for, and its steps left
         while end_time - self.time > 1e-12 * end_time:   # relative: frames of any length take steps
@@ -219,18 +289,18 @@ class Simulator:
         return self.switch_interval - step_count % self.switch_interval
 
     def _passes_in_launch(self):
-        """Whether the switching passes run inside the serial steps' launch (advance_serial_switching):
-        a separate launch costs ~60 us, more than the marks of a few hundred tets."""
+        """Whether the switching passes run inside the serial steps' launch: a separate launch
+        costs more than the marks of a few hundred tets."""
         return self.switching is not None and self._serial()
 
     def advance(self, dt, count=1, passes=False):
         """``count`` steps of symplectic Euler with one dt (s): one serial launch for all on the
-        CPU when the active set is small, else one launch a step (advance_parallel). No
-        switching pass unless ``passes`` (the serial path only): then the passes due among the
-        steps run in the same launch, and it stops at the first that marks a switch, which is
-        applied here. Returns (steps taken, SwitchResult of that pass)."""
+        CPU when the active set is small, else one launch a step. No switching pass unless
+        ``passes`` (the serial path only): then the passes due among the steps run in the same
+        launch, and it stops at the first that marks a switch, which is applied here. Returns
+        (steps taken, SwitchResult of that pass)."""
         self.last_dt = dt   # what a frame's stats report
-        paths = self.contact.moving or self.prescribed.count   # uploaded PATH_CAPACITY steps a launch
+        paths = self.contact.path_moving or self.prescribed.count   # uploaded PATH_CAPACITY steps a launch
         done = 0
         while done < count:
             batch = min(count - done, PATH_CAPACITY) if paths else count - done
@@ -247,21 +317,21 @@ class Simulator:
     def _launch(self, dt, count, passes, step_count):
         """``count`` steps from step ``step_count`` on; returns (steps taken, SwitchResult)."""
         if not self._serial():
-            for step in range(count):
-                self.advance_parallel(dt, step)
+            for row in range(count):
+                self.kernels["advance_parallel"](dt, 1, row, NEVER, 1, 0, 1, 0)
             return count, NO_SWITCH
         if not passes:
-            self.advance_serial(dt, count)
+            self.kernels["advance_serial"](dt, count, 0, NEVER, 1, 0, 1, 0)
             return count, NO_SWITCH
-        taken, refined, coarsened, ran = self.advance_serial_switching(
-            dt, count, self._steps_to_next_pass(step_count), self.switch_interval, *self.pass_schedule(step_count),
-            *self.switcher.mark_arguments(self.switching))
-        self.passes_in_launch += ran
+        taken, refined, coarsened, ran = self.kernels["advance_serial"](
+            dt, count, 0, self._steps_to_next_pass(step_count), self.switch_interval, *self.pass_schedule(step_count),
+            0)
+        self.passes_in_launch += int(ran)
         switched = SwitchResult(int(refined), int(coarsened))
         if switched.switched:
             began = time.perf_counter()
-            self._last_pass_step = step_count + taken
-            self._take_counts(self.switcher.apply())
+            self._last_pass_step = step_count + int(taken)
+            self._take_counts(self.apply_switches())
             self.switch_seconds += time.perf_counter() - began
         return int(taken), switched
 
@@ -269,81 +339,11 @@ class Simulator:
         return 0 < self.active_count <= self.serial_max_active
 
     def pass_schedule(self, step_count):
-        """advance_serial_switching's (phase, full_every) for a launch from step ``step_count``: the
-        pass before its step s is the ((phase + s) // switch_interval)-th of the run, up to a
-        multiple of full_every (SwitchingOptions.full_pass), as a host pass at that step would be."""
+        """The serial launch's (phase, full_every) from step ``step_count``: the pass before its
+        step s is the ((phase + s) // switch_interval)-th of the run, up to a multiple of
+        full_every (SwitchingOptions.full_pass), as a host pass at that step would be."""
         every = self.switching.full_every
         return step_count % (self.switch_interval * every), every
-
-    @ti.kernel
-    def advance_parallel(self, dt: float, step: ti.i32):
-        """One step in one kernel launch (each launch costs ~60 us here, and each of its
-        loops a thread-pool hand-off). Hanging vertices are put back on their masters last,
-        so positions read between steps are crack-free. step: its index in the colliders' path."""
-        self._step(dt, step)
-
-    @ti.kernel
-    def advance_serial(self, dt: float, count: ti.i32):
-        """``count`` steps of ``advance_parallel`` in one launch, on one thread: the same
-        arithmetic in the same order (tests/test_bitwise.py), without the per-launch cost."""
-        ti.loop_config(serialize=True)
-        for step in range(count):
-            self._step(dt, step)
-
-    @ti.kernel
-    def advance_serial_switching(self, dt: float, count: ti.i32, first_pass: ti.i32, interval: ti.i32,
-                                 phase: ti.i32, full_every: ti.i32, with_recovery: ti.template(), max_level: ti.i32, recovery_tol: float,
-                                 recovery_floor: float, hysteresis: float,
-                                 coarsen_tol: float) -> ti.types.vector(4, ti.i32):
-        """``advance_serial`` with the switching passes due among its steps in the same launch: a
-        pass's marks before step s when s >= first_pass and (s - first_pass) % interval == 0,
-        the same arithmetic as LevelSwitcher.mark, full or not as pass_schedule says. It stops before the step of the first pass
-        that marks a switch, for the host to apply. Returns (steps taken, refined, coarsened
-        by that pass, passes run)."""
-        taken, refined, coarsened, ran = count, 0, 0, 0
-        ti.loop_config(serialize=True)
-        for step in range(count):
-            if step >= first_pass and (step - first_pass) % interval == 0:
-                if ((phase + step) // interval) % full_every == 0:
-                    self.switcher.marks(True, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis,
-                                        coarsen_tol)
-                else:
-                    self.switcher.marks(False, with_recovery, max_level, recovery_tol, recovery_floor, hysteresis,
-                                        coarsen_tol)
-                ran += 1
-                refined = self.switcher.tally[Tally.REFINED]
-                coarsened = self.switcher.tally[Tally.COARSENED]
-                if refined + coarsened > 0:
-                    taken = step
-                    break
-            self._step(dt, step)
-        return ti.Vector([taken, refined, coarsened, ran])
-
-    @ti.func
-    def _step(self, dt, step):
-        self.forces.compute()                        # strain, stress, nodal forces of active tets
-        self.active.gather_to_masters(self.forces.f)  # forces on hanging vertices go to their masters
-        if ti.static(self.contact.has_offsets):
-            self.contact.update_offsets(step)        # an embedded surface keeps its nodes off colliders
-        self._integrate(dt, step)                    # free vertices, then contact
-        if ti.static(self.prescribed.count > 0):
-            self.prescribed.apply(step)              # moved vertices where their paths are
-        self.active.resolve_hanging()                # hanging vertices follow their masters
-
-    @ti.func
-    def _integrate(self, dt, step):
-        for k in range(self.active.counts[Count.FREE]):
-            i = self.active.free_list[k]
-            mass = self.active.vertex_mass[i]
-            f = self.forces.f[i]
-            if ti.static(self.loads):
-                f += self.external_force[i]
-            v = self.state.v[i] + dt * (f / mass + self.gravity[None])
-            v /= 1.0 + dt * self.damping[None]
-            x = self.state.x[i] + dt * v
-            x, v = self.contact.apply(i, mass, x, v, self.state.x[i], dt, step)
-            self.state.v[i] = v
-            self.state.x[i] = x
 
     # ------------------------------------------------------------ statics
     def solve_static(self, tol, max_steps, stall_steps=STALL_STEPS, check_every=16):
@@ -359,7 +359,10 @@ class Simulator:
         Returns StaticResult(steps, residual ratio, converged)."""
         self.contact.place(self.time)
         self.prescribed.place(self.time)
-        self.previous_kinetic[None] = math.inf
+        reductions = self.scratch["reductions"]
+        sums = reductions.to_numpy()
+        sums[Sum.PREVIOUS_KINETIC] = np.finfo(sums.dtype).max
+        reductions.from_numpy(sums)
         steps, ratio, refined, coarsened = 0, math.inf, 0, 0
         best, best_at = math.inf, 0
         while steps < max_steps and steps - best_at < stall_steps:
@@ -369,11 +372,13 @@ class Simulator:
                 refined += switched.refined
                 coarsened += switched.coarsened
                 dt = self.time_stepping.dt_for(self.finest_active_level)   # after the pass: a refinement shortens it
-                self.relax_step(dt)
+                kernel = self.kernels["advance_serial" if self._serial() else "advance_parallel"]
+                kernel(dt, 1, 0, NEVER, 1, 0, 1, 1)
                 self.contact.impulse_time += dt
                 self.step_count += 1
             steps += check_every
-            residual, acting, _ = self.relax_sums.to_numpy()
+            sums = reductions.to_numpy()
+            residual, acting = sums[Sum.RESIDUAL], sums[Sum.ACTING]
             ratio = math.sqrt(residual / acting) if acting > 0 else 0.0
             if ratio <= tol:
                 break
@@ -381,38 +386,40 @@ class Simulator:
                 best, best_at = ratio, steps
         return StaticResult(steps, ratio, ratio <= tol, refined, coarsened)
 
-    @ti.kernel
-    def relax_step(self, dt: float):
-        """One step of the dynamics, its residual force and kinetic energy summed in
-        relax_sums, then kinetic damping: past a peak of kinetic energy, all velocities zero."""
-        for k in range(self.active.counts[Count.FREE]):
-            i = self.active.free_list[k]
-            self.velocity_before[i] = self.state.v[i]
-        self._step(dt, 0)
-        self.relax_sums.fill(0.0)
-        for k in range(self.active.counts[Count.FREE]):
-            i = self.active.free_list[k]
-            mass = self.active.vertex_mass[i]
-            v = self.state.v[i]
-            residual = mass * (v - self.velocity_before[i]) / dt
-            weight = mass * self.gravity[None]
-            self.relax_sums[0] += residual.dot(residual)
-            self.relax_sums[1] += self.forces.f[i].dot(self.forces.f[i]) + weight.dot(weight)
-            self.relax_sums[2] += 0.5 * mass * v.dot(v)
-        past_peak = self.relax_sums[2] < self.previous_kinetic[None]
-        self.previous_kinetic[None] = 0.0 if past_peak else self.relax_sums[2]
-        for k in range(self.active.counts[Count.FREE]):
-            if past_peak:
-                self.state.v[self.active.free_list[k]] = ti.Vector([0.0, 0.0, 0.0])
-        self.active.resolve_hanging()
-
+    # ------------------------------------------------------------ switching
     def switch_levels(self, options=None, full=True):
         """One pass of paper 5 (with the run's options unless given); full: the recovery indicator
         and coarsening too (SwitchingOptions.full_pass). Returns a SwitchResult."""
-        result, counts = self.switcher.switch_levels(options or self.switching, serial=self._serial(), full=full)
+        if options is not None and options != self.switching:
+            previous = self.switching
+            self.switching = options
+            try:
+                return self.switch_levels(full=full)
+            finally:
+                self.switching = previous
+        refined, coarsened = self.kernels["mark"](int(full))
+        result = SwitchResult(int(refined), int(coarsened))
         if result.switched:   # only then does the host learn anything new
-            self._take_counts(counts)
+            self._take_counts(self.apply_switches())
         return result
+
+    def apply_switches(self):
+        """Apply the marks in tet_switch, rebuild the active set and restore momentum, in one
+        launch; returns the counts (sim.slots.Count)."""
+        self.active.rebuild_count += 1
+        return self.kernels["apply"]()
+
+    def warm_up(self):
+        """Run every kernel of a pass and both step paths once, so that no later (timed) launch
+        includes compiling or loading a kernel (bench/). It takes one parallel step: reset after."""
+        if self.switching is not None:
+            for full in (1, 0):
+                self.kernels["mark"](full)
+        fill(self.switcher.tet_switch, Switch.KEEP)
+        self._take_counts(self.apply_switches())
+        if self.serial_max_active > 0:   # the CPU
+            self.kernels["advance_serial"](0.0, 0, 0, NEVER, 1, 0, 1, 0)   # no step: compiled only
+        self.kernels["advance_parallel"](0.0, 1, 0, NEVER, 1, 0, 1, 0)   # a step of dt 0 changes no position
 
     # ------------------------------------------------------------ setting the state
     def reset(self, level):
@@ -435,35 +442,36 @@ class Simulator:
         self._rebuilt()
 
     def _rebuilt(self):
-        self._take_counts(self.active.rebuild())
+        self.active.rebuild_count += 1
+        self._take_counts(self.kernels["rebuild"]())
 
     def _take_counts(self, counts):
-        """What the host keeps of the active set's counts (Count slots), as a rebuild returns them."""
+        """What the host keeps of the counts (sim.slots.Count) a rebuild returns."""
         self.contact.forget_offsets()   # the active tets changed
         self.finest_active_level = int(counts[Count.FINEST_LEVEL])
         self.active_count = int(counts[Count.ACTIVE])
 
     def set_positions(self, x):
-        """Positions (N, 3) m, cast to the fields' float type; hanging vertices follow their masters."""
-        self.state.x.from_numpy(self.model.as_real(x))
-        self.active.resolve_hanging_kernel()
+        """Positions (N, 3) m, cast to the arrays' float type; hanging vertices follow their masters."""
+        self.state.x.from_numpy(as_real(x))
+        self.kernels["resolve_hanging"]()
 
     def set_velocities(self, v):
         """Velocities (N, 3) m/s; hanging vertices follow their masters."""
-        self.state.v.from_numpy(self.model.as_real(v))
-        self.active.resolve_hanging_kernel()
+        self.state.v.from_numpy(as_real(v))
+        self.kernels["resolve_hanging"]()
 
     def compute_forces(self):
-        """The force pass alone: fills forces.f and state.tet_strain (tests and tools)."""
-        self.forces.compute_kernel()
-        return self.forces.f.to_numpy()
+        """The force pass alone: fills f and tet_strain (tests and tools); returns f (N, 3)."""
+        self.kernels["compute_forces"]()
+        return self.scratch["f"].to_numpy()
 
     def constrained_forces(self):
         """The force pass with the hanging vertices' forces passed to their masters: minus
         the gradient of the energy in the degrees of freedom (tests and tools)."""
-        self.forces.compute_kernel()
-        self.active.gather_to_masters_kernel(self.forces.f)
-        return self.forces.f.to_numpy()
+        self.kernels["compute_forces"]()
+        self.kernels["gather_to_masters"]()
+        return self.scratch["f"].to_numpy()
 
     @property
     def rebuild_count(self):
@@ -477,9 +485,17 @@ class Simulator:
                         self.active.vertex_used.to_numpy().astype(bool),
                         self.active.vertex_hanging.to_numpy().astype(bool))
 
+    def tet_strain(self):
+        """(T, 6) each tet's mean Voigt Green strain from the last force pass that evaluated it."""
+        return self.state.tet_strain.to_numpy()[:, 0]
+
+    def point_strains(self):
+        """(T, strain_count - 1, 6) the strains at each tet's quadrature points (none: linear)."""
+        return self.state.tet_strain.to_numpy()[:, 1:]
+
     def elastic_energy(self):
         """StVK strain energy of the active set, J (no inversion treatment)."""
-        return self.forces.elastic_energy()
+        return float(self.kernels["elastic_energy"]())
 
     def kinetic_energy(self):
         m = self.active.vertex_mass.to_numpy()

@@ -15,14 +15,12 @@ velocity, damping, a held face, the ground, a sphere or box collider, levels, bo
 both modes and the switching thresholds. The frame time is drawn, then capped so that a case
 takes at most about STEP_BUDGET steps.
 
-Taichi compiles its kernels per field layout, and the layout is what the geometry's topology,
-the level count, the element order, the mode and the colliders fix (the constants tables are
-padded to a power of two rows, sim.model.constants_capacity): every material, size, load and
-threshold of one layout reuses the compiled kernels from Taichi's offline cache. The suite
-(tests/test_fuzz.py) draws from SUITE_LAYOUTS only, so its sample compiles 4 layouts once;
-``make fuzz N=1000`` draws from all 96 and prints an outcome table.
+Mesh sizes are drawn freely (the cubes of a bar or a block, the voxels of a ball, the cells of
+a tet mesh file, 1 to 3 levels): kernels compile once per element order whatever the mesh, so
+every case after the first of each order reuses them. A case's kind (geometry, levels,
+element, mode, colliders) only labels it in the outcome table that ``make fuzz N=1000`` prints.
 
-    python tests/fuzz_runs.py --count 1000 [--seed 18] [--layouts suite]
+    python tests/fuzz_runs.py --count 1000 [--seed 18]
     python tests/fuzz_runs.py --seed 18 --only 40     # reproduce case 40: its scene file is kept
 """
 import argparse
@@ -32,7 +30,7 @@ import csv
 import dataclasses
 import faulthandler
 import io
-import itertools
+import math
 import os
 import re
 import shutil
@@ -51,18 +49,14 @@ if ROOT not in sys.path:
 SEED = 18
 FRAMES = (1, 3)            # frames per case, inclusive
 STEP_BUDGET = 1500         # steps a case may take, roughly: the frame time is capped to fit
-CASE_SECONDS = 240         # a hang fails the case; generous, since a layout's first case compiles it
+CASE_SECONDS = 240         # a hang fails the case; generous, since an element order's first case compiles it
+MAX_TETS = 6000            # tets of every level together a case may have: its mesh and levels are drawn below it
 INVALID_SHARE = 0.4
 EXIT_OK, EXIT_BAD_INPUT, EXIT_BLOW_UP = 0, 2, 3
 
 GEOMETRIES = ("bar", "block", "ball", "tetmesh")
 COLLIDERS = ("none", "ground", "ground+sphere", "ground+box")
-# (geometry, level count, element, mode, colliders)
-ALL_LAYOUTS = [layout for layout in itertools.product(GEOMETRIES, (1, 2), ("linear", "quadratic"),
-                                                          ("adaptive", "uniform"), COLLIDERS)
-               if not (layout[1] == 1 and layout[3] == "uniform")]   # one level: the two modes are one run
-SUITE_LAYOUTS = [("bar", 2, "linear", "adaptive", "ground"), ("bar", 2, "quadratic", "adaptive", "none"),
-                 ("ball", 1, "quadratic", "adaptive", "ground+sphere"), ("tetmesh", 2, "linear", "uniform", "none")]
+ELEMENTS, MODES = ("linear", "quadratic"), ("adaptive", "uniform")
 
 
 # ------------------------------------------------------------------ random values
@@ -158,40 +152,48 @@ class Case:
 
 
 def random_geometry(rng, kind):
-    """(constructor, kwargs, bounding box (lo, hi) of the body, m, smallest level-0 edge, mesh arrays or None)."""
+    """(constructor, kwargs, bounding box (lo, hi) of the body, m, smallest level-0 edge, mesh arrays
+    or None, level-0 tets (an upper bound for a ball))."""
     y0 = float(rng.uniform(-0.5, 1.0))
     if kind == "bar":
+        cells = (int(rng.integers(1, 7)), int(rng.integers(1, 3)), int(rng.integers(1, 3)))
         size = np.array((log_uniform(rng, 0.1, 2.0),) + tuple(log_uniform(rng, 0.03, 0.5) for _ in range(2)))
         origin = np.array((rng.uniform(-1, 1), y0, rng.uniform(-1, 1)))
-        kw = dict(cells="(2, 1, 1)", size=fmt(size), origin=fmt(origin))
-        return "Box", kw, (origin, origin + size), min(size[0] / 2, *size[1:]), None
+        kw = dict(cells=fmt(cells), size=fmt(size), origin=fmt(origin))
+        return "Box", kw, (origin, origin + size), min(size / cells), None, 6 * int(np.prod(cells))
     if kind == "block":
+        cells = tuple(int(c) for c in rng.integers(1, 3, size=3))
         size, origin = np.array([log_uniform(rng, 0.05, 1.0) for _ in range(3)]), np.array((0.0, y0, 0.0))
-        kw = dict(cells="(1, 1, 1)", size=fmt(size), origin=fmt(origin), cube_split="'five'")
-        return "Box", kw, (origin, origin + size), min(size), None
+        kw = dict(cells=fmt(cells), size=fmt(size), origin=fmt(origin), cube_split="'five'")
+        return "Box", kw, (origin, origin + size), min(size / cells), None, 5 * int(np.prod(cells))
     if kind == "ball":
         radius = log_uniform(rng, 0.02, 1.0)
-        # the ratio and a centre on the voxel grid fix the voxel count: every radius shares one layout
-        pitch = radius / 1.2
-        centre = pitch * round((y0 + radius) / pitch)
+        pitch = radius / rng.uniform(1.0, 2.5)   # 1 to 2.5 voxels a radius: a few to a few hundred voxels
+        centre = y0 + radius
         kw = dict(radius=fmt(radius), pitch=fmt(pitch), center=fmt((0.0, centre, 0.0)))
         reach = radius + pitch   # voxels reach up to a pitch past the sphere
-        return "Sphere", kw, (np.array((-reach, centre - reach, -reach)), np.array((reach, centre + reach, reach))), pitch, None
+        voxels = (2 * math.ceil(reach / pitch)) ** 3
+        return ("Sphere", kw, (np.array((-reach, centre - reach, -reach)), np.array((reach, centre + reach, reach))),
+                pitch, None, 6 * voxels)
     from hierarchy.mesh import box_mesh
 
-    vertices, tets = box_mesh((2, 2, 1), (1.0, 1.0, 0.5))
+    vertices, tets = box_mesh((int(rng.integers(1, 4)), int(rng.integers(1, 3)), 1), (1.0, 1.0, 0.5))
     vertices = vertices + rng.uniform(-0.08, 0.08, size=vertices.shape) * 0.5   # jittered, still valid
     scale = log_uniform(rng, 0.05, 2.0)
     offset = np.array((0.0, y0 - vertices[:, 1].min() * scale, 0.0))
     kw = dict(path="'mesh.vtu'", scale=fmt(scale), offset=fmt(offset))
     edges = [np.linalg.norm(vertices[t[a]] - vertices[t[b]]) for t in tets for a in range(4) for b in range(a)]
     box = (vertices.min(axis=0) * scale + offset, vertices.max(axis=0) * scale + offset)
-    return "TetMesh.from_file", kw, box, min(edges) * scale, (vertices, tets)
+    return "TetMesh.from_file", kw, box, min(edges) * scale, (vertices, tets), len(tets)
 
 
-def random_case(rng, number, layouts):
-    geometry, count, element, mode, colliders = layout = layouts[int(rng.integers(len(layouts)))]
-    constructor, geometry_kw, (lo, hi), edge, mesh = random_geometry(rng, geometry)
+def random_case(rng, number):
+    geometry = pick(rng, GEOMETRIES)
+    constructor, geometry_kw, (lo, hi), edge, mesh, level0 = random_geometry(rng, geometry)
+    deepest = max(1, min(3, 1 + int(math.log(MAX_TETS / level0, 8)) if level0 < MAX_TETS else 1))
+    count = int(rng.integers(1, deepest + 1))
+    element, mode, colliders = pick(rng, ELEMENTS), pick(rng, MODES if count > 1 else ("adaptive",)), pick(rng, COLLIDERS)
+    layout = (geometry, count, element, mode, colliders)
     h = edge / 2 ** (count - 1) / (2 if element == "quadratic" else 1)   # node spacing at the finest level
     if rng.random() < 0.2:
         first, second = random_material(rng, h), random_material(rng, h)
@@ -428,7 +430,7 @@ def verdict(case, outcome, path, out_dir):
     return f"the line does not say {missing}: {lines[0]}" if missing else None
 
 
-def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print, only=None):
+def run_fuzz(count, seed=SEED, log=print, only=None):
     """Run ``count`` cases; returns [(case, outcome, problem or None)]. only: the number of the
     one case to run (the others are drawn, not run), whose folder is kept: a reproduction."""
     from sim.runner import CACHE_ENV
@@ -440,7 +442,7 @@ def run_fuzz(count, seed=SEED, layouts=SUITE_LAYOUTS, log=print, only=None):
     os.environ.setdefault(CACHE_ENV, os.path.join(work, "cache"))   # the tests set their own
     try:
         for number in range(count):
-            case = random_case(rng, number, layouts)
+            case = random_case(rng, number)
             if rng.random() < INVALID_SHARE:
                 break_one(rng, case)
             if only is not None and number != only:
@@ -483,12 +485,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description="Run random valid and invalid scenes for a few frames each.")
     parser.add_argument("--count", type=int, default=200)
     parser.add_argument("--seed", type=int, default=SEED)
-    parser.add_argument("--layouts", choices=("all", "suite"), default="all",
-                        help="all: every field layout (each compiles once); suite: the test suite's four")
     parser.add_argument("--only", type=int, metavar="CASE", help="run only this case (of --count drawn) and keep it")
     args = parser.parse_args(argv)
-    layouts = ALL_LAYOUTS if args.layouts == "all" else SUITE_LAYOUTS
-    results = run_fuzz(max(args.count, (args.only or 0) + 1), args.seed, layouts, only=args.only)
+    results = run_fuzz(max(args.count, (args.only or 0) + 1), args.seed, only=args.only)
     print(outcome_table(results))
     return 1 if any(problem for _, _, problem in results) else 0
 

@@ -7,8 +7,8 @@ independently of the precompute numbers.
 """
 import numpy as np
 import pytest
-import taichi as ti
 
+from sim.backend import init_taichi
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from sim.materials import isotropic_stiffness
@@ -36,7 +36,7 @@ def make_constants(tree, strain_range=STRAIN_RANGE, viscosity_time=2e-3, youngs=
 
 @pytest.fixture(scope="module")
 def tree():
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    init_taichi("cpu", "f64")
     vertices, tets = box_mesh((4, 1, 1), (1.0, 0.25, 0.25))
     return build_hierarchy(vertices, tets, LEVELS)
 
@@ -142,7 +142,7 @@ def test_refinement_only_conserves_momentum_exactly(tree, free_sim):
     p0 = momentum(sim)
     strain_always_fails = SwitchingOptions(max_level=LEVELS - 1, hysteresis=1e-9, coarsen_tol=1e-9)
     # an empty range makes every coarse tet fail its condition; the tiny hysteresis blocks coarsening
-    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))
+    sim.model.set_upper_bounds(np.full(6, -1.0))
     try:
         for _ in range(2):
             r, c = sim.switch_levels(strain_always_fails)
@@ -154,7 +154,7 @@ def test_refinement_only_conserves_momentum_exactly(tree, free_sim):
 
 
 def reset_ranges(tree, sim):
-    sim.model.upload_constants(make_constants(tree))
+    sim.set_constants(make_constants(tree))
 
 
 def test_surface_is_closed_with_mixed_levels(tree, free_sim):
@@ -195,7 +195,7 @@ def test_always_refine_matches_uniform_finest(tree, free_sim):
     never_coarsen = SwitchingOptions(max_level=LEVELS - 1, hysteresis=1e-9, coarsen_tol=1e-9)
     sim.reset(0)
     sim.state.v.from_numpy(random_velocities(tree, 3, 0.3))
-    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))  # zero strain fails
+    sim.model.set_upper_bounds(np.full(6, -1.0))  # zero strain fails
     try:
         sim.switch_levels(never_coarsen)
         sim.switch_levels(never_coarsen)
@@ -278,13 +278,13 @@ def test_light_passes_check_the_condition_alone(tree, free_sim):
     bent[:, 1] += 0.01 * (X[:, 0] - 0.5) ** 2
     sim.set_positions(bent)
     sim.compute_forces()
-    strain = np.abs(sim.state.tet_strain.to_numpy()[tree.tet_level == 0]).max()
+    strain = np.abs(sim.tet_strain()[tree.tet_level == 0]).max()
     assert 1e-3 < strain < STRAIN_RANGE, strain
     assert sim.switch_levels(options, full=False) == (0, 0)
     assert sim.switch_levels(options).refined > 0
     # the condition refines on a light pass too: an empty range fails everywhere
     sim.reset(0)
-    sim.model.constants_upper.from_numpy(np.full((sim.model.constants_upper.shape[0], 6), -1.0))
+    sim.model.set_upper_bounds(np.full(6, -1.0))
     try:
         assert sim.switch_levels(options, full=False).refined == tree.level_tet_count[0]
     finally:

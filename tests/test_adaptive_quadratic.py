@@ -7,8 +7,8 @@ and a watertight surface.
 """
 import numpy as np
 import pytest
-import taichi as ti
 
+from sim.backend import init_taichi
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from sim.elements import shape
@@ -26,7 +26,7 @@ ROUNDOFF = 1e-10   # f64
 
 @pytest.fixture(scope="module")
 def tree():
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    init_taichi("cpu", "f64")
     vertices, tets = box_mesh((4, 1, 1), (1.0, 0.25, 0.25))
     return build_hierarchy(vertices, tets, LEVELS, quadratic=True)
 
@@ -103,7 +103,7 @@ def test_quadratic_field_is_reproduced_across_level_interfaces(tree, sim):
         sim.set_positions(x)
         assert np.abs(sim.state.x.to_numpy()[hanging] - (X + u)[hanging]).max() < ROUNDOFF
         sim.compute_forces()
-        measured = sim.element.point_strain.to_numpy()
+        measured = sim.point_strains()
         tets = np.flatnonzero(active)
         corners = X[tree.tet_vertices[tets]]
         for q, l in enumerate(shape.QUADRATURE_BARY):
@@ -146,9 +146,7 @@ def force_refine(sim, tets):
     marks = sim.switcher.tet_switch.to_numpy()
     marks[tets] = 1
     sim.switcher.tet_switch.from_numpy(marks)
-    sim.switcher.apply_switches()
-    sim.switcher.clear_coarsen_marks()
-    sim.active.rebuild()
+    sim._take_counts(sim.apply_switches())
 
 
 def test_refinement_keeps_the_displacement_field_and_the_small_strain_energy(tree, sim):
@@ -196,10 +194,10 @@ def test_random_switching_keeps_cut_masses_conformity_and_a_watertight_surface(t
     linear and angular momentum are unchanged to round-off (the rigid-body correction); the
     kinetic energy change of one switch is measured and stays below 5 %."""
     rng = np.random.default_rng(3)
-    sim.reset(0)
+    sim.reset(1)   # level 1 coarsens first where the field is smooth, then refines as the strains grow
     X = tree.vertex_rest
-    # small enough that strains oscillate about the coarse ranges (1 %): both kinds of switch happen
-    v = np.outer(np.sin(np.pi * X[:, 0]), rng.normal(size=3)) * 0.015 + X @ rng.normal(size=(3, 3)) * 0.009
+    # strains that cross the coarse ranges (1 %) within the 400 steps: both kinds of switch happen
+    v = np.outer(np.sin(np.pi * X[:, 0]), rng.normal(size=3)) * 0.15 + X @ rng.normal(size=(3, 3)) * 0.09
     sim.set_velocities(v)
     options = SwitchingOptions(max_level=LEVELS - 1, hysteresis=0.7, coarsen_tol=0.5, recovery_tol=0.1)
     dt = 2e-5

@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
+from sim.backend import init_taichi
 from sim.simulator import SERIAL_MAX_ACTIVE
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -71,7 +72,7 @@ def run_rows(run, frames):
 
 @pytest.fixture(scope="module")
 def cantilever():
-    ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
+    init_taichi("cpu", "f32")
     from sim.loading import load_scene
     from sim.runner import Run
     scene = linear(load_scene(os.path.join(ROOT, "scenes", "cantilever.py")))
@@ -248,7 +249,7 @@ def test_f32_agrees_with_f64(tmp_path):
 
 
 def record():
-    ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN)
+    init_taichi("cpu", "f32")
     sys.path.insert(0, ROOT)
     from sim.loading import load_scene
     from sim.runner import Run

@@ -9,8 +9,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-import taichi as ti
 
+from sim.backend import init_taichi
 from sim.loading import load_scene
 from sim.runner import Run
 
@@ -36,7 +36,7 @@ def tip_history(scene, tmp_cache):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    ti.init(arch=ti.cpu, log_level=ti.WARN)
+    init_taichi("cpu", "f32")
     cache = str(tmp_path_factory.mktemp("cache"))
     base = load_scene("scenes/cantilever.py")
     base = dataclasses.replace(base, simulation=dataclasses.replace(base.simulation, frames=FRAMES),

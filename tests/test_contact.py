@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 import pytest
-import taichi as ti
 
+from sim.backend import init_taichi
 from hierarchy.mesh import box_mesh, orient_positive
 from sim.materials import isotropic
 from sim.runner import Run
@@ -36,7 +36,7 @@ floor_point = {"at": (0.0, 0.0, 0.0)}    # a point on the floor plane, set by ea
 
 @pytest.fixture(scope="module", autouse=True)
 def taichi():
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    init_taichi("cpu", "f64")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def block():
                   levels=Levels(count=1, element="linear", mode="uniform"),
                   colliders=(PlaneCollider(name="floor", motion=lambda t: floor_point["at"], mu=MU),
                              SphereCollider(name="ball", radius=BALL_RADIUS, motion=lambda t: ball_path["centre"](t))))
-    return Run(scene, ".", cache_dir=None, log=lambda *a: None, poke=True)
+    return Run(scene, ".", cache_dir=None, log=lambda *a: None, )
 
 
 def start(run, ground_normal=(0.0, 1.0, 0.0), ground_point=(0.0, 0.0, 0.0), gravity=(0.0, -G, 0.0),
@@ -60,8 +60,10 @@ def start(run, ground_normal=(0.0, 1.0, 0.0), ground_point=(0.0, 0.0, 0.0), grav
     floor_point["at"] = ground_point
     run.reset()
     contact = run.sim.contact
-    contact.size[0] = list(np.asarray(ground_normal) / np.linalg.norm(ground_normal))
-    run.sim.gravity[None] = list(gravity)
+    size = contact.collider_size.to_numpy()
+    size[0] = np.asarray(ground_normal) / np.linalg.norm(ground_normal)
+    contact.collider_size.from_numpy(size)
+    run.sim.set_gravity(list(gravity))
     rest = run.tree.vertex_rest
     run.set_positions(rest @ rotation.T)
     run.set_velocities(np.broadcast_to(np.asarray(velocity, dtype=float), rest.shape))
@@ -171,7 +173,7 @@ def total_energy(run):
 def undamped(block):
     """The block's material without its viscosity, for this test only."""
     viscosity = block.sim.model.constants_D.to_numpy()
-    block.sim.model.constants_D.fill(0.0)
+    block.sim.model.constants_D.from_numpy(0.0 * viscosity)
     yield block
     block.sim.model.constants_D.from_numpy(viscosity)
 

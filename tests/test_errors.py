@@ -318,11 +318,11 @@ def test_real_world_surface_meshes(tmp_cwd, capsys):
 
 
 BROKEN_KERNEL = '''\
-import sim  # noqa: F401  (lightens Taichi's source positions)
 import taichi as ti
+from sim.backend import init_taichi
+init_taichi("cpu", "f32")   # lightens Taichi's source positions
 from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
 print("positions from", ASTTransformerContext.get_pos_info.__module__)
-ti.init(arch=ti.cpu, log_level=ti.WARN, offline_cache=False)
 @ti.kernel
 def broken() -> ti.i32:
     a = 1
@@ -339,7 +339,7 @@ def test_a_kernel_that_fails_to_build_still_names_its_file_and_line(tmp_path):
     script.write_text(BROKEN_KERNEL)
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    assert "positions from sim.backend" in done.stdout, "the light positions are installed on importing sim"
+    assert "positions from sim.backend" in done.stdout, "init_taichi installs the light positions"
     assert f'File "{script}", line 9, in broken:' in done.stderr, done.stderr
     assert "return a + undefined_name_in_a_kernel" in done.stderr
     assert 'Name "undefined_name_in_a_kernel" is not defined' in done.stderr

@@ -29,9 +29,10 @@ import numpy as np
 import pytest
 import taichi as ti
 
+from sim.backend import init_taichi
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
-from sim.elements import SIGMA_MIN, stable_pk1, takes_svd_path
+from sim.elements import SIGMA_MIN, jacobi_svd, stable_pk1, takes_svd_path
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix, voigt_rotation)
 from sim.model import Constants
@@ -121,8 +122,7 @@ def set_state(sim, x, v=None):
 def forces_at(sim, x, v=None):
     """(N, 3) element forces (elastic + viscous) at positions x and velocities v (default 0)."""
     set_state(sim, x, v)
-    sim.compute_forces()
-    return sim.forces.f.to_numpy()
+    return sim.compute_forces()
 
 
 def set_material(sim, C, D):
@@ -174,7 +174,7 @@ def taichi_f64():
     Another test module may have initialised Taichi differently, so it is done here,
     before any Simulator of this module is created.
     """
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    init_taichi("cpu", "f64")
 
 
 @pytest.fixture(scope="module")
@@ -270,7 +270,7 @@ def test_rigid_motions_give_zero_strain_and_force(random_tets):
         w = rng.standard_normal(3)
         for v in (None, np.cross(w, x - x.mean(axis=0))):
             f = forces_at(sim, x, v)
-            strain = sim.state.tet_strain.to_numpy()
+            strain = sim.tet_strain()
             assert np.abs(strain).max() < ROUNDOFF, f"strain under rigid motion:\n{strain}"
             assert np.abs(f).max() < ROUNDOFF * scale, f"forces under rigid motion (scale {scale:.3g} N):\n{f}"
 
@@ -292,7 +292,7 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
         det = np.linalg.det(F)
         assert det.min() > 0 and (squeeze == 1.0 or takes_svd_path(F).all())
         f = forces_at(sim, x, v)
-        strain = sim.state.tet_strain.to_numpy()
+        strain = sim.tet_strain()
         scale = np.abs(f).max()
         assert scale > 1e-3  # a genuinely strained state
         for _ in range(3):
@@ -300,7 +300,7 @@ def test_rotating_a_strained_state_rotates_the_forces(random_tets):
             f_rot = forces_at(sim, x @ R.T + t, v @ R.T)
             assert np.abs(f_rot - f @ R.T).max() < ROUNDOFF * scale, (
                 f"rotated forces (squeeze {squeeze}):\n{f_rot}\nexpected R f:\n{f @ R.T}")
-            assert np.abs(sim.state.tet_strain.to_numpy() - strain).max() < ROUNDOFF
+            assert np.abs(sim.tet_strain() - strain).max() < ROUNDOFF
 
 
 # ---------------------------------------------------------------------------
@@ -374,7 +374,7 @@ def test_simple_shear_voigt_strain_and_energy(random_tets, gamma):
     F[0, 1] = gamma
     forces_at(sim, body.tree.vertex_rest @ F.T)
     e = np.array([0.0, gamma**2 / 2, 0.0, 0.0, 0.0, gamma])
-    strain = sim.state.tet_strain.to_numpy()
+    strain = sim.tet_strain()
     assert np.abs(strain - e).max() < ROUNDOFF * gamma, f"stored strain:\n{strain}\nexpected {e}"
     for group, tets in body.groups.items():
         activate(body, tets)
@@ -424,7 +424,7 @@ def test_uniaxial_patch_test_on_box(box):
     e = np.linalg.solve(C, [sigma, 0, 0, 0, 0, 0])
     stretch = np.sqrt(1 + 2 * e[:3])
     f = forces_at(sim, X * stretch)
-    strain = sim.state.tet_strain.to_numpy()
+    strain = sim.tet_strain()
     np.testing.assert_allclose(strain, np.broadcast_to(e, strain.shape), rtol=0, atol=ROUNDOFF)
 
     Lx, Ly, Lz = BOX_SIZE
@@ -695,7 +695,7 @@ def test_inverted_element_recovers(random_tets, group):
     assert np.linalg.norm(centre - x[ids].mean(axis=0)) < ROUNDOFF * edge
     assert np.linalg.norm(x_end - centre, axis=1).max() < 2 * edge
     sim.compute_forces()
-    strain = sim.state.tet_strain.to_numpy()[tet]
+    strain = sim.tet_strain()[tet]
     assert np.abs(strain).max() < 1e-6, strain
 
 
@@ -883,3 +883,53 @@ def test_clamped_stress_is_the_nearest_torque_free_one_and_pushes_back_open(taic
     assert clamped[:, 2].all() and work[clamped].max() < 0, work[clamped].max()
     zero = stable_pk1_taichi(np.zeros((1, 3, 3)), C[:1])
     assert np.all(np.isfinite(zero)) and np.abs(zero).max() > 0
+
+
+# ---------------------------------------------------------------------------
+# 9. Shared functions (sim.backend.shared_func) against their inlined twins
+
+@ti.kernel
+def _stress_twins(F: ti.types.ndarray(), C: ti.types.ndarray(), stiffness: ti.types.ndarray(),
+                  P_real: ti.types.ndarray(), P_inline: ti.types.ndarray(), U_real: ti.types.ndarray(),
+                  U_inline: ti.types.ndarray()):
+    for n in range(F.shape[0]):
+        Fn = ti.Matrix.zero(float, 3, 3)
+        Cn = ti.Matrix.zero(float, 6, 6)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            Fn[i, j] = F[n, i, j]
+        for i in ti.static(range(6)):
+            for j in ti.static(range(6)):
+                Cn[i, j] = C[n, i, j]
+        Pr = ti.static(stable_pk1.variant(True))(Fn, Cn, stiffness[n])
+        Pi = ti.static(stable_pk1.variant(False))(Fn, Cn, stiffness[n])
+        Ur, sr, Vr = ti.static(jacobi_svd.variant(True))(Fn)
+        Ui, si, Vi = ti.static(jacobi_svd.variant(False))(Fn)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            P_real[n, i, j] = Pr[i, j]
+            P_inline[n, i, j] = Pi[i, j]
+            U_real[n, i, j] = (Ur @ ti.Matrix([[sr[0], 0.0, 0.0], [0.0, sr[1], 0.0], [0.0, 0.0, sr[2]]]) @ Vr.transpose())[i, j]
+            U_inline[n, i, j] = (Ui @ ti.Matrix([[si[0], 0.0, 0.0], [0.0, si[1], 0.0], [0.0, 0.0, si[2]]]) @ Vi.transpose())[i, j]
+
+
+def test_shared_stress_functions_equal_their_inlined_twins(taichi_f64):
+    """Taichi 1.7 compiles the control flow of a ti.func inlined into a real function wrongly
+    (taichi-dev/taichi#8514: conditions taken as true, loops moved out), silently. So the shared
+    functions (real functions on the CPU) must give what their inlined twins give, on both
+    branches of the stress: 300 seeded F of every clamped kind (clamped_singular_values) and 300
+    well-conditioned ones (plain StVK), anisotropic C. Expected: the stresses agree to ROUNDOFF
+    of |P|, and both SVDs reproduce F (U diag(s) V^T = F) to ROUNDOFF of |F|
+    (tests/test_quadratic.py checks the element forces so)."""
+    rng = np.random.default_rng(90)
+    materials = [random_spd(rng) for _ in range(ANISOTROPIC_SET)] + [orthotropic_rotated()]
+    s = np.concatenate([clamped_singular_values(kind, rng, 50) for kind in CLAMPED_KINDS] +
+                       [rng.uniform(0.8, 1.3, (300, 3))])
+    F = matrices_with_singular_values(s, rng)
+    C = np.array([materials[n % len(materials)] for n in range(len(F))])
+    outputs = [np.zeros_like(F) for _ in range(4)]
+    _stress_twins(F, C, np.ascontiguousarray(np.linalg.eigvalsh(C).max(axis=1)), *outputs)
+    P_real, P_inline, F_real, F_inline = outputs
+    scale = np.abs(P_real).max(axis=(1, 2))
+    assert (np.abs(P_real - P_inline).max(axis=(1, 2)) / scale).max() < ROUNDOFF
+    size = np.abs(F).max(axis=(1, 2))
+    for reproduced in (F_real, F_inline):
+        assert (np.abs(reproduced - F).max(axis=(1, 2)) / size).max() < ROUNDOFF

@@ -494,24 +494,28 @@ def test_material_constructors_fail_cleanly():
 
 # ------------------------------------------------------------------ fuzzing that runs the simulation
 RUN_SEED = 18
-RUN_CASES = 40   # the sample that fits about 2 minutes on 2 cores once its 4 layouts are compiled
+RUN_CASES = 40   # the sample that fits about 2 minutes on 2 cores once both element orders are compiled
 
 
 def test_fuzz_runs_give_each_scene_the_outcome_its_input_must_have(capsys):
     """Random scene files run for a few frames through main.main (tests/fuzz_runs.py): every
     valid one exits 0 with a stats row per frame (or 3 with a one-line diagnosis), every one
     with a field broken exits 2 with one line naming the file and the field; no traceback, no
-    hang. ``make fuzz N=1000`` runs more cases, over every field layout."""
-    from tests.fuzz_runs import SUITE_LAYOUTS, outcome_table, run_fuzz
+    hang. Mesh sizes and level counts are drawn freely. ``make fuzz N=1000`` runs more cases."""
+    from tests.fuzz_runs import GEOMETRIES, outcome_table, run_fuzz
 
-    results = run_fuzz(RUN_CASES, seed=RUN_SEED, layouts=SUITE_LAYOUTS, log=lambda line: None)
+    results = run_fuzz(RUN_CASES, seed=RUN_SEED, log=lambda line: None)
     with capsys.disabled():
         print("\n" + outcome_table(results))
     problems = [f"{case.describe()}: {problem}" for case, _, problem in results if problem]
     assert not problems, "\n".join(problems)
     valid = [outcome for case, outcome, _ in results if case.broken is None]
     broken_parts = {case.broken.split(".")[0] for case, _, _ in results if case.broken}
-    # the sample must reach what it claims to test: runs of every layout, and broken fields of each kind
+    # the sample must reach what it claims to test: runs of every geometry and both orders, of
+    # several mesh sizes, and broken fields of each kind
     assert sum(outcome.status == 0 for outcome in valid) >= 15, outcome_table(results)
-    assert {case.layout for case, _, _ in results if case.broken is None} == set(SUITE_LAYOUTS)
+    ran = [case for case, outcome, _ in results if case.broken is None and outcome.status == 0]
+    assert {case.layout[0] for case in ran} == set(GEOMETRIES), outcome_table(results)
+    assert {case.layout[2] for case in ran} == {"linear", "quadratic"}
+    assert len({case.parts["geometry"][1].get("cells", case.parts["geometry"][1].get("pitch")) for case in ran}) >= 5
     assert {"material", "simulation", "levels"} <= broken_parts, broken_parts

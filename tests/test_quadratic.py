@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import taichi as ti
 
+from sim.backend import init_taichi
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
-from sim.elements import shape
+from sim.elements import QuadraticTet, shape
 from sim.materials import isotropic_stiffness, orthotropic_stiffness, rotate_stiffness, rotation_matrix
 from sim.model import Constants
 from sim.simulator import Simulator
@@ -36,7 +37,7 @@ def make_sim(tree, C, fixed, gravity=(0.0, 0.0, 0.0), viscosity_time=0.0):
 
 @pytest.fixture(scope="module")
 def trees():
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    init_taichi("cpu", "f64")
     vertices, tets = box_mesh(CELLS, SIZE)
     return dict(quadratic=build_hierarchy(vertices, tets, 2, quadratic=True),
                 linear=build_hierarchy(vertices, tets, 2))
@@ -107,7 +108,7 @@ def test_a_quadratic_displacement_gives_its_exact_strain_at_every_quadrature_poi
         sim.set_positions(X + u)
         sim.compute_forces()
         tets = np.flatnonzero(tree.tet_level == level)
-        measured = sim.element.point_strain.to_numpy()[tets]
+        measured = sim.point_strains()[tets]
         corners = X[tree.tet_vertices[tets]]
         for q, l in enumerate(shape.QUADRATURE_BARY):
             F = np.eye(3) + grad(np.einsum("k,tkd->td", l, corners))
@@ -117,37 +118,34 @@ def test_a_quadratic_displacement_gives_its_exact_strain_at_every_quadrature_poi
 
 
 @ti.kernel
-def node_strains_both_ways(element: ti.template(), tets: ti.types.ndarray(), out: ti.types.ndarray()):
-    """out[k, j, 0]: element.node_strain(t, j); out[k, j, 1]: corner_strain of corner_gradients (t = tets[k])."""
+def own_node_strains(element: ti.template(), tets: ti.types.ndarray(), x: ti.types.ndarray(),
+                     tet_nodes: ti.types.ndarray(), tet_Dm_inv: ti.types.ndarray(), out: ti.types.ndarray()):
+    """out[k, j]: element.node_strains(t)[:, j], the strain at node j of t = tets[k]."""
     for k in range(tets.shape[0]):
-        t = tets[k]
-        F0, F1, F2, F3 = element.corner_gradients(t)
-        for j in range(10):
-            a = element.node_strain(t, j)
-            b = element.corner_strain(F0, F1, F2, F3, j)
+        strains = element.node_strains(tets[k], x, tet_nodes, tet_Dm_inv)
+        for j in ti.static(range(10)):
             for c in ti.static(range(6)):
-                out[k, j, 0, c] = a[c]
-                out[k, j, 1, c] = b[c]
+                out[k, j, c] = strains[c, j]
 
 
-def test_node_strains_are_exact_for_a_quadratic_displacement_both_ways(trees, clamped):
-    """The recovery indicator's own strains at a tet's 10 nodes (switching._recovery_ok: the
-    corner gradients, F being linear inside) and node_strain (the nodal recovery) are the
-    exact Green strain at the node for a displacement the element reproduces."""
+def test_node_strains_are_exact_for_a_quadratic_displacement(trees, clamped):
+    """The recovery indicator's own strains at a tet's 10 nodes (QuadraticTet.node_strains: from
+    the deformation gradient at the corners, F being linear inside) are the exact Green strain
+    at the node for a displacement the element reproduces (a quadratic one), on every tet of
+    levels 0 and 1."""
     tree, sim = trees["quadratic"], clamped["quadratic"]
     rng = np.random.default_rng(5)
     X = tree.vertex_rest
     u, grad = quadratic_field(X, rng, 0.05)
     sim.set_positions(X + u)
     tets = np.flatnonzero(tree.tet_level <= 1).astype(np.int32)
-    out = np.zeros((len(tets), 10, 2, 6))
-    node_strains_both_ways(sim.element, tets, out)
+    out = np.zeros((len(tets), 10, 6))
+    arrays = sim.arrays()
+    own_node_strains(sim.element, tets, arrays["x"], arrays["tet_nodes"], arrays["tet_Dm_inv"], out)
     F = np.eye(3) + grad(X[tree.tet_nodes[tets]].reshape(-1, 3))
     Et = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(3))
     exact = np.stack([Et[:, 0, 0], Et[:, 1, 1], Et[:, 2, 2], 2 * Et[:, 1, 2], 2 * Et[:, 0, 2], 2 * Et[:, 0, 1]], 1)
-    for way in range(2):
-        error = np.abs(out[:, :, way].reshape(-1, 6) - exact).max()
-        assert error < ROUNDOFF, (way, error)
+    assert np.abs(out.reshape(-1, 6) - exact).max() < ROUNDOFF
     assert np.abs(exact).max() > 0.01   # a strain worth checking
 
 
@@ -176,6 +174,24 @@ def test_forces_are_minus_the_energy_gradient(trees, clamped):
             assert forces[i, axis] == pytest.approx(-gradient, rel=1e-5, abs=1e-6 * np.abs(forces).max()), (i, axis)
 
 
+def test_the_shared_element_forces_equal_their_inlined_twin(trees, clamped):
+    """QuadraticTet.forces runs as a real function on the CPU (sim.backend.shared_func), and
+    Taichi 1.7 can compile a real function's inlined control flow wrongly without a word
+    (taichi-dev/taichi#8514). The forces of the level-0 and the level-1 tets, deformed 3 % and
+    30 % (the inversion-safe SVD branch) with random velocities (viscous stress), must equal
+    their inlined twin's to ROUNDOFF of the largest force."""
+    tree, sim = trees["quadratic"], clamped["quadratic"]
+    rng = np.random.default_rng(12)
+    for level, scale in ((0, 0.03), (1, 0.3)):
+        sim.set_active(tree.tet_level == level)
+        sim.set_positions(random_deformation(tree.vertex_rest, rng, scale))
+        sim.set_velocities(rng.normal(size=(tree.vertex_count, 3)))
+        shared = sim.compute_forces()
+        twin = _inlined_forces(sim)
+        nodes = level_nodes(tree, level)
+        assert np.abs(shared[nodes] - twin[nodes]).max() < ROUNDOFF * np.abs(shared[nodes]).max(), level
+
+
 def test_rigid_motions_give_no_strain_and_no_force_and_rotations_rotate_forces(trees, clamped):
     tree, sim = trees["quadratic"], clamped["quadratic"]
     sim.set_active(tree.tet_level == 1)
@@ -185,7 +201,7 @@ def test_rigid_motions_give_no_strain_and_no_force_and_rotations_rotate_forces(t
     X = tree.vertex_rest
     sim.set_positions(X @ R.T + np.array([0.3, -2.0, 1.0]))
     forces = sim.compute_forces()
-    assert np.abs(sim.state.tet_strain.to_numpy()[tree.tet_level == 1]).max() < ROUNDOFF
+    assert np.abs(sim.tet_strain()[tree.tet_level == 1]).max() < ROUNDOFF
     x = random_deformation(X, rng)
     sim.set_positions(x)
     scale = np.abs(sim.compute_forces()[nodes]).max()
@@ -479,3 +495,30 @@ def test_square_section_bends_alike_in_both_directions_with_quadratic_tets():
     split = lambda w: abs(w[1] - w[0]) / w.mean()  # noqa: E731
     assert split(quadratic) < 2e-3, f"quadratic split {split(quadratic):.2%}: {quadratic}"
     assert split(linear) > 5 * split(quadratic), f"linear split {split(linear):.2%} vs quadratic {split(quadratic):.2%}"
+
+
+@ti.kernel
+def _inlined_forces_kernel(x: ti.types.ndarray(), v: ti.types.ndarray(), tet_nodes: ti.types.ndarray(),
+                           tet_Dm_inv: ti.types.ndarray(), tet_rest_volume: ti.types.ndarray(),
+                           tet_constants: ti.types.ndarray(), constants_C: ti.types.ndarray(),
+                           constants_D: ti.types.ndarray(), constants_stiffness: ti.types.ndarray(),
+                           tet_strain: ti.types.ndarray(), node_force: ti.types.ndarray(),
+                           active_list: ti.types.ndarray(), count: ti.i32):
+    for k in range(count):
+        ti.static(QuadraticTet.forces.variant(False))(active_list[k], k, 1.0, x, v, tet_nodes, tet_Dm_inv,
+                                                      tet_rest_volume, tet_constants, constants_C, constants_D,
+                                                      constants_stiffness, tet_strain, node_force)
+
+
+def _inlined_forces(sim):
+    """(N, 3) the quadratic element forces of sim's active tets through the inlined twin of
+    QuadraticTet.forces, summed per vertex in numpy."""
+    a = sim.arrays()
+    active = a["active_list"].to_numpy()[:sim.active_count]
+    _inlined_forces_kernel(a["x"], a["v"], a["tet_nodes"], a["tet_Dm_inv"], a["tet_rest_volume"], a["tet_constants"],
+                           a["constants_C"], a["constants_D"], a["constants_stiffness"], a["tet_strain"],
+                           a["node_force"], a["active_list"], len(active))
+    node_force = a["node_force"].to_numpy()[:len(active)]
+    out = np.zeros((sim.tree.vertex_count, 3))
+    np.add.at(out, sim.tree.tet_nodes[active].reshape(-1), node_force.reshape(-1, 3))
+    return out

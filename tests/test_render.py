@@ -520,7 +520,8 @@ def test_window_poke_picks_the_nearest_vertex_under_the_cursor():
 WINDOW_SCRIPT = textwrap.dedent("""
     import types
     import numpy as np, taichi as ti
-    ti.init(arch=ti.cpu, log_level=ti.WARN)
+    from sim.backend import init_taichi
+    init_taichi("cpu", "f32")
     from sim.render import run_window
     from sim.scene import Render
     from tests.test_render import box_surface

@@ -21,7 +21,8 @@ import imageio.v2 as imageio_v2
 import imageio.v3 as iio
 import numpy as np
 import pytest
-import taichi as ti
+
+from sim.backend import init_taichi
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAIN_TIMEOUT = 240  # s, any one subprocess; a hang fails the test instead of stalling the suite
@@ -69,7 +70,7 @@ if os.environ.get("ROBUST_CACHE_DIR"):  # the precompute cache in the test's fol
     import sim.runner
 
     sim.runner.prepare_body.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print)
-    plain_init.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print, False)   # scene_dir, cache_dir, log, poke
+    plain_init.__defaults__ = (".", os.environ["ROBUST_CACHE_DIR"], print)   # scene_dir, cache_dir, log
 
 
 def init(self, *args, **kwargs):
@@ -217,7 +218,7 @@ def test_blow_up_stops_with_status_3_a_one_line_diagnosis_and_intact_output(tmp_
 # ------------------------------------------------------------------ in-process runs
 @pytest.fixture(scope="module")
 def taichi_f32():
-    ti.init(arch=ti.cpu, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True)
+    init_taichi("cpu", "f32")
 
 
 @pytest.fixture(scope="module")
@@ -296,14 +297,14 @@ def test_health_check_catches_each_kind_of_divergence(cantilever):
     run = cantilever
     # an unbounded load: gravity 1e6 m/s^2 tears the beam apart within the first frame
     run.reset()
-    run.sim.gravity[None] = (0.0, -1.0e6, 0.0)
+    run.sim.set_gravity((0.0, -1.0e6, 0.0))
     try:
         stats = run.advance_frame()
         with pytest.raises(BlowUp, match=r"^frame 1 \(t = .*(move apart|non-finite).*finest active level \d.*"
                                          r"lower Simulation\.dt"):
             run.check_health(stats)
     finally:
-        run.sim.gravity[None] = (0.0, -9.81, 0.0)
+        run.sim.set_gravity((0.0, -9.81, 0.0))
 
     # one vertex flying off its neighbours at 10x the wave speed (7.5x relative to the mean of its tets)
     run.reset()
@@ -399,7 +400,7 @@ def test_crushed_ball_recovers_its_shape(ball):
     before, diameter = frame_and_height()
     assert diameter == pytest.approx(2 * BALL_RADIUS, rel=0.02)
     lowest, during, min_jacobian, max_inverted = 1.0, before, 1.0, 0.0
-    run.sim.gravity[None] = (0.0, -CRUSH_GRAVITY, 0.0)
+    run.sim.set_gravity((0.0, -CRUSH_GRAVITY, 0.0))
     try:
         while run.time < CRUSH_FRAMES * run.scene.simulation.frame_time - 1e-9:  # step by step: watch the crush
             run.step(run.current_dt())
@@ -409,7 +410,7 @@ def test_crushed_ball_recovers_its_shape(ball):
             if height / diameter < lowest:
                 lowest, during = height / diameter, frame
     finally:
-        run.sim.gravity[None] = (0.0, -9.81, 0.0)
+        run.sim.set_gravity((0.0, -9.81, 0.0))
     run.frame = CRUSH_FRAMES
     heights = []
     for _ in range(RECOVER_FRAMES):

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 import pytest
-import taichi as ti
 
+from sim.backend import init_taichi
 from sim.loading import load_scene, scene_files
 from sim.runner import Run
 
@@ -122,7 +122,7 @@ def simulate(path):
 @pytest.fixture(scope="module")
 def trajectories():
     """name -> Trajectory, simulated on first use (one Taichi session for the module)."""
-    ti.init(arch=ti.cpu, log_level=ti.WARN)
+    init_taichi("cpu", "f32")
     cache = {}
 
     def get(name):
