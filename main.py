@@ -38,6 +38,8 @@ def parse_args(argv):
     p.add_argument("--renderer", choices=["auto", "ggui", "software", "null"], default="auto")
     p.add_argument("--mode", choices=["adaptive", "uniform"], help="level switching or one uniform level")
     p.add_argument("--element", choices=["linear", "quadratic"], help="element order (default: the scene's)")
+    p.add_argument("--time-stepping", choices=["multirate", "global"],
+                   help="each level at its own step, or every level at the finest active level's (default: the scene's)")
     p.add_argument("--level", type=int, help="run uniformly at this level (implies --mode uniform)")
     p.add_argument("--start-level", type=int, help="level active at the start in adaptive mode")
     p.add_argument("--max-level", type=int, help="finest level adaptive mode may use")
@@ -90,7 +92,8 @@ def apply_overrides(scene, args):
                             "(use --start-level or --max-level)")
         mode = "uniform"
     changes = {k: v for k, v in dict(mode=mode, uniform_level=args.level, start_level=args.start_level,
-                                      max_level=args.max_level, element=args.element).items() if v is not None}
+                                      max_level=args.max_level, element=args.element,
+                                      time_stepping=args.time_stepping).items() if v is not None}
     try:
         levels = dataclasses.replace(levels, **changes)
         if args.frames is not None:
@@ -117,6 +120,7 @@ def print_info(scene, scene_dir):
     import numpy as np
 
     from sim.runner import prepare_body
+    from sim.simulator import TimeStepping
     from sim.timestep import stable_dt_per_level
 
     start = time.perf_counter()
@@ -135,6 +139,14 @@ def print_info(scene, scene_dir):
               f"{row['min_volume']:>11.3e}")
     print(f"time step: dt_safety {scene.simulation.dt_safety:g} x the stable dt of the finest active level"
           if scene.simulation.dt is None else f"time step: fixed {scene.simulation.dt:.3g} s")
+    stepping = TimeStepping(dt_limit, scene.simulation.dt, scene.simulation.dt_safety, scene.levels.time_stepping)
+    levels = np.arange(tree.level_count)
+    h = stepping.finest_step(levels)
+    cycle_levels = stepping.cycle_levels(0, levels[-1])
+    multirate = cycle_levels > 0
+    steps = ", ".join(f"L{level} {h * 2.0 ** (levels[-1] - level if multirate else 0):.3g} s" for level in levels)
+    print(f"{scene.levels.time_stepping} stepping with every level active: {steps}; "
+          f"a cycle of {2 ** cycle_levels} finest steps, {h * 2 ** cycle_levels:.3g} s")
     # the precompute printed its own line (time, cache hit or not) as it ran
     print(f"set-up total {time.perf_counter() - start:.2f} s")
 

@@ -90,19 +90,21 @@ def switching_seconds(sim, blocks=5):
 
     if not sim.passes_in_launch:
         return sim.switch_seconds
-    dt, interval = sim.last_dt, sim.switch_interval
-    steps = 8 * interval
+    dt, interval, cycle = sim.last_dt, sim.switch_interval, sim.cycle_steps
+    steps = cycle * -(-8 * interval // cycle)   # whole cycles
+    multirate = int(sim.time_stepping is not None and sim.time_stepping.mode == "multirate")
     serial = sim.kernels["advance_serial"]
     plain, fused = [], []
     for _ in range(blocks):
-        plain.append(time_call(lambda: serial(dt, steps, 0, NEVER, interval, 0, 1, 0), 1))
+        plain.append(time_call(lambda: serial(dt, steps, 0, 0, multirate, 0, NEVER, interval, 0, 1), 1))
         began = time.perf_counter()
-        taken = serial(dt, steps, 0, 0, interval, *sim.pass_schedule(0), 0)[0]
+        taken, _, _, passes, _ = serial(dt, steps, 0, 0, multirate, 0, 0, interval, sim.pass_count,
+                                        sim.switching.full_every)
         sync()
         fused.append(time.perf_counter() - began)
         if taken < steps:
             return None
-    per_pass = (np.median(fused) - np.median(plain)) / (steps // interval)
+    per_pass = (np.median(fused) - np.median(plain)) / passes
     return sim.switch_seconds + sim.passes_in_launch * max(per_pass, 0.0)
 
 

@@ -102,15 +102,6 @@ def body_materials(scene, tree):
     return BodyMaterials(C_table[index], D_table[index], index.astype(np.int32), density, wave)
 
 
-def characteristic_lengths(tree):
-    """(T,) smallest altitude of each tet (3 V / largest face area), m: the CFL length."""
-    x = tree.vertex_rest[tree.tet_vertices]
-    faces = [(1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2)]
-    areas = np.stack([0.5 * np.linalg.norm(np.cross(x[:, b] - x[:, a], x[:, c] - x[:, a]), axis=1)
-                      for a, b, c in faces], axis=1)
-    return 3.0 * tree.tet_rest_volume / areas.max(axis=1)
-
-
 # Headroom kept below the float type's limits: forces, accelerations and energies are
 # products of these quantities with strains and dt, and must stay normal numbers.
 PRECISION_HEADROOM = 1e6

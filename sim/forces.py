@@ -26,32 +26,38 @@ def sum_over_nodes(element: tpl, i, first_slot, node_values: tpl, active_list: t
 
 
 @ti.func
-def force_pass(element: tpl, first_slot, x: tpl, v: tpl, tet_nodes: tpl, tet_Dm_inv: tpl, tet_rest_volume: tpl,
-               tet_constants: tpl, constants_C: tpl, constants_D: tpl, constants_stiffness: tpl, tet_strain: tpl,
-               node_force: tpl, tet_face_load: tpl, pressure_value: tpl, active_list: tpl, counts: tpl,
-               needed_list: tpl, vertex_node_start: tpl, vertex_nodes: tpl, f: tpl):
-    """Element strains (kept in tet_strain) and forces of the active slots from ``first_slot`` on,
-    surface pressures included, then the sum per needed vertex into f."""
+def force_pass(element: tpl, first_slot, kick_finest, x: tpl, v: tpl, tet_nodes: tpl, tet_level: tpl,
+               tet_Dm_inv: tpl, tet_rest_volume: tpl, tet_constants: tpl, constants_C: tpl, constants_D: tpl,
+               constants_stiffness: tpl, tet_strain: tpl, node_force: tpl, tet_face_load: tpl, pressure_value: tpl,
+               active_list: tpl, counts: tpl, needed_list: tpl, vertex_node_start: tpl, vertex_nodes: tpl, f: tpl):
+    """Element strains (kept in tet_strain) and forces of the active slots from ``first_slot`` on
+    (the active list runs coarse to fine), surface pressures included, then the sum per needed
+    vertex into f. kick_finest >= 0: a multi-rate kick, each level-l tet's forces times
+    2^(kick_finest - l), its step in finest steps (sim.schedule); -1: every force as it is."""
     for k in range(first_slot, counts[Count.ACTIVE]):
         t = active_list[k]
-        element.forces(t, k, 1.0, x, v, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C,
+        scale = 1.0
+        if kick_finest >= 0:
+            scale = ti.cast(1 << (kick_finest - tet_level[t]), float)   # a power of two: exact
+        element.forces(t, k, scale, x, v, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C,
                        constants_D, constants_stiffness, tet_strain, node_force)
         if counts[Count.PRESSURES] > 0:
-            add_pressure(element, t, k, x, tet_nodes, tet_face_load, pressure_value, node_force)
+            add_pressure(element, t, k, scale, x, tet_nodes, tet_face_load, pressure_value, node_force)
     for n in range(counts[Count.NEEDED]):
         i = needed_list[n]
         f[i] = sum_over_nodes(element, i, first_slot, node_force, active_list, vertex_node_start, vertex_nodes)
 
 
 @ti.kernel
-def compute_forces(element: ti.template(), x: nd, v: nd, tet_nodes: nd, tet_Dm_inv: nd, tet_rest_volume: nd,
-                   tet_constants: nd, constants_C: nd, constants_D: nd, constants_stiffness: nd, tet_strain: nd,
-                   node_force: nd, tet_face_load: nd, pressure_value: nd, active_list: nd, counts: nd,
-                   needed_list: nd, vertex_node_start: nd, vertex_nodes: nd, f: nd):
-    """The force pass alone (tests and tools)."""
-    force_pass(element, 0, x, v, tet_nodes, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D,
-               constants_stiffness, tet_strain, node_force, tet_face_load, pressure_value, active_list, counts,
-               needed_list, vertex_node_start, vertex_nodes, f)
+def compute_forces(element: ti.template(), first_slot: ti.i32, x: nd, v: nd, tet_nodes: nd, tet_level: nd,
+                   tet_Dm_inv: nd, tet_rest_volume: nd, tet_constants: nd, constants_C: nd, constants_D: nd,
+                   constants_stiffness: nd, tet_strain: nd, node_force: nd, tet_face_load: nd, pressure_value: nd,
+                   active_list: nd, counts: nd, needed_list: nd, vertex_node_start: nd, vertex_nodes: nd, f: nd):
+    """The force pass alone, the forces of the active slots from first_slot on as they are
+    (tests and tools)."""
+    force_pass(element, first_slot, -1, x, v, tet_nodes, tet_level, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C,
+               constants_D, constants_stiffness, tet_strain, node_force, tet_face_load, pressure_value, active_list,
+               counts, needed_list, vertex_node_start, vertex_nodes, f)
 
 
 @ti.kernel

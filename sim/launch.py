@@ -10,9 +10,9 @@ Why not call the kernel directly: Taichi 1.7 checks and converts every argument 
 every call, about 6 us per ndarray here; a step that passes 40 arrays would spend more time
 there than a few hundred elements take to step. After its first call (which goes through
 Taichi, compiling or loading the kernel), a Launch sets the arguments on a launch context
-itself and launches the compiled kernel (bench/compile_times.py: launch overhead). Set
-$ADAPTIVE_FEM_PLAIN_LAUNCH=1 to call through Taichi every time (tests/test_launch.py checks
-both give the same bits).
+itself and launches the compiled kernel (bench/compile_times.py: launch overhead). (A launch
+context cannot be reused: launching turns its array handles into raw pointers.) Set $ADAPTIVE_FEM_PLAIN_LAUNCH=1 to call through Taichi every time (tests/test_launch.py
+checks both give the same bits).
 """
 import os
 
@@ -67,9 +67,10 @@ class Launch:
 
     def _prepare(self, args):
         """The launch recipe of the compiled kernel for these arguments' types (the kernel has
-        just been called with them, so it is compiled): the setter, index and value source of
-        each argument (template parameters are compiled in and have none). None when a
-        parameter is of a kind this launcher does not set (Taichi then does, every call)."""
+        just been called with them, so it is compiled): the index of each bound array, and the
+        setter, index and value source of each scalar (template parameters are compiled in and
+        have none). None when a parameter is of a kind this launcher does not set (Taichi then
+        does, every call)."""
         primal = self.kernel._primal
         key = primal.ensure_compiled(*args)
         kernel_cpp = primal.compiled_kernels[key]

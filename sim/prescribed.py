@@ -105,7 +105,10 @@ class Prescribed:
 @ti.func
 def apply_prescribed(step, prescribed_count, prescribed_vertex: ti.template(), prescribed_path: ti.template(),
                      vertex_rest: ti.template(), x: ti.template(), v: ti.template()):
-    """The moved vertices where the path puts them at the end of step ``step`` of the launch."""
+    """The moved vertices where the path puts them at the end of step ``step`` of the launch.
+    Serial: a few flops a vertex, less than the thread pool's hand-off (which an empty parallel
+    loop pays too)."""
+    ti.loop_config(serialize=True)
     for k in range(prescribed_count):
         i, g = prescribed_vertex[k][0], prescribed_vertex[k][1]
         x[i] = vertex_rest[i] + prescribed_path[step, g, 0]

@@ -52,9 +52,10 @@ class Pressure:
 
 
 @ti.func
-def add_pressure(element: tpl, t, k, x: tpl, tet_nodes: tpl, tet_face_load: tpl, pressure_value: tpl,
+def add_pressure(element: tpl, t, k, scale, x: tpl, tet_nodes: tpl, tet_face_load: tpl, pressure_value: tpl,
                  node_force: tpl):
-    """Tet t's face pressures into its nodal forces node_force[k, :], N."""
+    """Tet t's face pressures times ``scale`` (its kick's, sim.forces) into its nodal forces
+    node_force[k, :], N."""
     corner = tet_nodes[t]
     for m in ti.static(range(4)):
         load = tet_face_load[t][m]
@@ -64,6 +65,6 @@ def add_pressure(element: tpl, t, k, x: tpl, tet_nodes: tpl, tet_face_load: tpl,
             area = 0.5 * (pb - pa).cross(pc - pa)
             if area.dot(pa - x[corner[m]]) < 0.0:   # out of the tet, even if it inverted
                 area = -area
-            share = -pressure_value[load] * area / 3.0
+            share = -scale * pressure_value[load] * area / 3.0
             for node in ti.static(element.face_load_nodes[m]):
                 node_force[k, node] += share

@@ -24,7 +24,10 @@ from sim.timestep import MAX_STEPS, run_cost, stable_dt_per_level
 
 @dataclass
 class FrameStats:
-    """What one frame did. step_seconds: wall time per step (median not needed: one frame)."""
+    """What one frame did. steps: steps of the finest active level, dt s long (the last ones'
+    dt when a switch changed it); step_seconds: wall time per such step (median not needed: one
+    frame); cycle: the last cycle's length, s (Simulator.step); element_evaluations: element
+    force evaluations, each level's at its own rate."""
     frame: int
     time: float
     steps: int
@@ -38,10 +41,13 @@ class FrameStats:
     energy: dict = field(default_factory=dict)   # sim.output.energy_and_momentum
     collider_forces: dict = field(default_factory=dict)   # {name: (3,) N}, mean over the frame
     static_residual: float | None = None   # a static solve's |residual force| / |forces acting|
+    cycle: float = 0.0
+    element_evaluations: int = 0
 
     def row(self):
         """Flat dict for stats.csv."""
         out = dict(frame=self.frame, time=f"{self.time:.6f}", steps=self.steps, dt=f"{self.dt:.3e}",
+                   cycle_s=f"{self.cycle:.3e}", element_evaluations=self.element_evaluations,
                    step_ms=f"{1e3 * self.step_seconds:.4f}", refinements=self.refinements,
                    coarsenings=self.coarsenings, hanging=self.hanging)
         for level, n in enumerate(self.active_per_level):
@@ -150,7 +156,7 @@ class Run:
                 raise SceneError(f"Simulation.dt: {sim_options.dt:.3g} s exceeds the stable limit "
                                  f"{limit:.3g} s of level {self.finest_allowed}; use dt <= {limit:.3g} or dt=None")
         check_precision(tree, materials, pre.tet_C)   # before the step count: a body too small for f32 has a tiny dt too
-        time_stepping = TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety)
+        time_stepping = TimeStepping(self.level_dt_limit, sim_options.dt, sim_options.dt_safety, levels.time_stepping)
         start_level = min(levels.start_level if levels.mode == "adaptive" else self.uniform_level, self.finest_allowed)
         self.cost = run_cost(sim_options.frames, sim_options.frame_time, time_stepping.dt_for(start_level),
                              time_stepping.dt_for(self.finest_allowed), tree.level_tet_count[start_level],
@@ -221,6 +227,7 @@ class Run:
         self.finest_allowed, self.uniform_level = _level_bounds(levels)
         self.sim.switching = _switching_options(levels, self.finest_allowed)
         self.sim.switch_interval = int(levels.switch_interval)
+        self.sim.time_stepping = replace(self.sim.time_stepping, mode=levels.time_stepping)
         self.reset()
 
     # ------------------------------------------------------------ stepping
@@ -251,11 +258,12 @@ class Run:
         return self.sim.finest_active_level
 
     def current_dt(self):
-        """The scene's dt, or dt_safety x the stable limit of the finest active level (DESIGN 8)."""
-        return self.sim.time_stepping.dt_for(self.sim.finest_active_level)
+        """The longest cycle the active set allows now, s: the finest active level's step (the
+        scene's dt, or dt_safety x the stable limits) times the cycle's steps (Simulator.step)."""
+        return self.sim.finest_step_limit() * self.sim.cycle_steps
 
     def step(self, dt_limit=float("inf")):
-        """One time step no longer than dt_limit (s); returns its SwitchResult."""
+        """One cycle (Simulator.step) no longer than dt_limit (s); returns its SwitchResult."""
         self._snapshot = None
         return self.sim.step(dt_limit)
 
@@ -270,6 +278,7 @@ class Run:
         if self.loads or self.pressures:
             self._upload_external_forces()   # the loads at the frame's start, held over its steps
         ti.sync()
+        self._evaluations_before = self.sim.element_evaluations
         start = time.perf_counter()
         steps, switched = self.advance_to(frame_end)
         refinements, coarsenings = switched.refined, switched.coarsened
@@ -282,7 +291,9 @@ class Run:
         stats = self.sim.stats()
         return FrameStats(self.frame, self.time, steps, self.sim.last_dt, seconds / max(steps, 1),
                           refinements, coarsenings, stats["active_per_level"], stats["hanging"],
-                          self.probe_displacements(), self.energy_and_momentum(), self.sim.contact.forces())
+                          self.probe_displacements(), self.energy_and_momentum(), self.sim.contact.forces(),
+                          cycle=self.sim.last_dt * self.sim.cycle_steps,
+                          element_evaluations=self.sim.element_evaluations - self._evaluations_before)
 
     def solve_static(self, tol=None, max_steps=None):
         """Relax to the equilibrium under gravity, loads and the colliders as they stand at the
@@ -294,6 +305,7 @@ class Run:
         if self.loads or self.pressures:
             self._upload_external_forces()
         ti.sync()
+        self._evaluations_before = self.sim.element_evaluations
         start = time.perf_counter()
         result = self.sim.solve_static(tol, int(MAX_STEPS if max_steps is None else max_steps))
         ti.sync()
@@ -351,10 +363,8 @@ class Run:
         if problem:
             level = self.finest_active
             limit = self.level_dt_limit[level]
-            # linear elements' limit is a CFL estimate, h / c, which a step near it can exceed
-            kind = "a bound for quadratic elements" if self.tree.quadratic else "an estimate (h / c) for linear elements"
-            cause = (f"dt within 20 % of the stable limit, {kind}" if stats.dt > 0.8 * limit
-                     else "dt over the stable limit or an unbounded load")
+            cause = ("dt within 20 % of the stable limit, a bound that nonlinear strains can exceed"
+                     if stats.dt > 0.8 * limit else "dt over the stable limit or an unbounded load")
             raise BlowUp(
                 f"frame {stats.frame} (t = {stats.time:.4g} s): {problem} (finest active level {level}, "
                 f"dt {stats.dt:.3g} s, stable limit {limit:.3g} s); likely cause: {cause}; lower Simulation.dt or "

@@ -16,11 +16,8 @@ import numpy as np
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
 from sim.colliders import (COLLIDER_CLASSES, GROUND_NAME, LOAD_CLASSES, BoxCollider, PlaneCollider,  # noqa: F401
                            PointLoad, SphereCollider, SurfacePressure)
+from sim.errors import SceneError  # noqa: F401  (raised here, and imported from here by callers)
 from sim.materials import Material
-
-
-class SceneError(ValueError):
-    """A scene value that cannot be simulated; the message names the field."""
 
 
 def _require(condition, field_name, message):
@@ -233,6 +230,7 @@ class Simulation:
 
 
 ELEMENTS = ("linear", "quadratic")
+TIME_STEPPING = ("multirate", "global")
 
 
 @dataclass(frozen=True)
@@ -241,13 +239,13 @@ class Levels:
 
     count: number of element levels in the hierarchy (level 0 is the scene's mesh);
     element: "linear" (4-node tets, the paper's method) or "quadratic" (10-node tets on the
-        same tree, accurate in bending with few elements across; DESIGN.md 3.1);
+        same tree, accurate in bending with few elements across; docs/method.md);
     mode: "adaptive" (switch locally) or "uniform" (every tet of ``uniform_level`` active);
     uniform_level: level used in uniform mode, None = finest;
     start_level: level active at the start in adaptive mode;
     max_level: finest level adaptive mode may use, None = finest;
     linear_tol: relative deviation of a coarse tet's fine body (its homogenized stress) from what the coarse
-        element computes at the same strain, which bounds the tet's strain range (paper 4.1, DESIGN.md 5): a tet
+        element computes at the same strain, which bounds the tet's strain range (paper 4.1, docs/method.md): a tet
         of one material has an unbounded range, so only the recovery indicator refines it;
     coarsen_tol: paper 5 (iii), children's strain may differ from the parent's by this fraction of the range
         (where the range is unbounded, of recovery_tol times the body's energy RMS strain);
@@ -255,16 +253,22 @@ class Levels:
     recovery_tol: refine where a tet's recovery (Zienkiewicz-Zhu) error estimate, the RMS over its
         nodes of the recovered nodal strain minus its own in its C's energy norm, exceeds this
         fraction of the body's energy RMS strain, a level-l tet's by 8^(l/2) times that (the error
-        is extensive: a child holds 1/8 of its parent's volume; DESIGN.md 6.3); None: off.
+        is extensive: a child holds 1/8 of its parent's volume; docs/method.md); None: off.
         0.2: the loosest of 0.1, 0.15, 0.2 and 0.3 that keeps the coarse-base bench cantilever
         within 2 % of its converged tip (bench/results.md);
     recovery_floor: strain below which the recovery indicator never refines (noise, rest);
     precompute_samples: alphas sampled per basis and sign for the strain ranges;
-    switch_interval: steps between level-switching passes (strains change little in one step);
+    switch_interval: steps of the finest active level between level-switching passes (strains
+        change little in one step); passes run where a cycle begins (time_stepping), so with a
+        cycle longer than this, every cycle;
     recovery_every: the recovery indicator (and with it coarsening, which must pass it) runs every
         this many passes; the passes between check the level selection condition alone, the
         material-validity trigger, which stays as prompt. The indicator follows the bending field,
-        which changes little in 2 x 8 steps, and costs most of a pass (bench/results.md).
+        which changes little in 2 x 8 steps, and costs most of a pass (bench/results.md);
+    time_stepping: "multirate", each active level at its own step, the finest level's h times
+        2^(finest - level), within every level's stable limit: a cycle of 2^(finest - coarsest)
+        finest steps evaluates a level's elements at its own rate (docs/method.md); "global",
+        every level at the finest active level's step.
     """
     count: int = 3
     element: str = "quadratic"
@@ -280,6 +284,7 @@ class Levels:
     precompute_samples: int = 24
     switch_interval: int = 8
     recovery_every: int = 2
+    time_stepping: str = "multirate"
 
     def __post_init__(self):
         _require(lambda: int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",
@@ -301,6 +306,8 @@ class Levels:
         _require(lambda: 0 < self.hysteresis <= 1, "Levels.hysteresis", f"must lie in (0, 1], got {self.hysteresis}")
         _require(lambda: int(self.switch_interval) == self.switch_interval and self.switch_interval >= 1,
                  "Levels.switch_interval", f"a positive integer expected, got {self.switch_interval}")
+        _require(lambda: self.time_stepping in TIME_STEPPING, "Levels.time_stepping",
+                 f"{' or '.join(repr(m) for m in TIME_STEPPING)} expected, got {self.time_stepping!r}")
         _require(lambda: int(self.recovery_every) == self.recovery_every and self.recovery_every >= 1,
                  "Levels.recovery_every", f"a positive integer expected, got {self.recovery_every}")
         _require(lambda: self.recovery_tol is None or self.recovery_tol > 0, "Levels.recovery_tol",

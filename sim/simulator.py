@@ -31,6 +31,7 @@ from sim.launch import Launch
 from sim.model import Model
 from sim.prescribed import Prescribed
 from sim.pressure import Pressure
+from sim.schedule import full_pass, kick_evaluations, pass_due
 from sim.slots import Count, Parameter, Sum
 from sim.state import State
 from sim.switching import NO_SWITCH, LevelSwitcher, Switch, SwitchResult
@@ -56,14 +57,31 @@ def serial_max_active():
 
 @dataclass(frozen=True)
 class TimeStepping:
-    """How long a step is. dt: a fixed step, s; None picks dt_safety x level_dt_limit[L]
-    for the finest active level L (coarse runs take longer steps)."""
+    """How long steps are. level_dt_limit (L,) s: each level's stable step; dt: a fixed step
+    of the finest active level, s, or None for dt_safety x the limits; mode: "multirate", each
+    active level l at its own step 2^(f - l) h (sim.schedule), or "global", every level at the
+    finest active level's step h."""
     level_dt_limit: np.ndarray
     dt: float | None = None
     dt_safety: float = 0.4
+    mode: str = "multirate"
 
-    def dt_for(self, finest_level):
-        return self.dt if self.dt is not None else self.dt_safety * self.level_dt_limit[finest_level]
+    def dt_for(self, level):
+        """The step of a body whose finest active level is ``level`` under global stepping, s."""
+        return self.dt if self.dt is not None else self.dt_safety * self.level_dt_limit[level]
+
+    def cycle_levels(self, coarsest, finest):
+        """log2 of the finest steps in a cycle: f - c multi-rate, 0 global."""
+        return finest - coarsest if self.mode == "multirate" else 0
+
+    def finest_step(self, active_levels):
+        """The finest active level's step h, s, for the levels with active tets (ascending):
+        each level l's step 2^(f - l) h within its limit (dt_safety x, or a fixed dt's h)."""
+        finest = active_levels[-1]
+        if self.mode != "multirate":
+            return self.dt_for(finest)
+        bound = min(float(self.level_dt_limit[level]) * 2.0 ** (level - finest) for level in active_levels)
+        return min(self.dt, bound) if self.dt is not None else self.dt_safety * bound
 
 
 @dataclass
@@ -110,8 +128,12 @@ class Simulator:
     values the host sets (Simulator.pressure.set); prescribed: sim.prescribed.prescribed_groups()
     (vertex indices, displacement) of fixed vertices moved along paths; initial_velocity (3,)
     m/s; switching: sim.switching.SwitchingOptions, or None for a run that never switches;
-    switch_interval: steps between switching passes; time_stepping: TimeStepping (needed by
-    ``step`` only).
+    switch_interval: finest steps between switching passes, which run at cycle boundaries
+    (sim.schedule); time_stepping: TimeStepping, or None for a body stepped only by ``advance``
+    with steps its caller chooses, every level at that step (tests and tools).
+
+    Steps are counted in steps of the finest active level (step_count, advance's count); a
+    cycle is 2^(f - c) of them multi-rate, one under global stepping or with one level active.
     """
 
     def __init__(self, tree, constants, tet_density, fixed, gravity=(0.0, -9.81, 0.0), damping=0.0,
@@ -136,13 +158,19 @@ class Simulator:
         self.switch_interval = int(switch_interval)
         self.time_stepping = time_stepping
         self.time = 0.0
-        self.step_count = 0
+        self.step_count = 0   # finest steps
+        self.substep = 0      # finest steps since the current cycle began
         self.finest_active_level = 0
+        self.coarsest_active_level = 0
+        self.level_counts = np.zeros(tree.level_count, dtype=np.int64)   # active tets per level
+        self._kick_evaluations = [0]   # element evaluations at each finest step of a cycle (sim.schedule)
         self.active_count = 0
         self.last_dt = 0.0
+        self.element_evaluations = 0   # element force evaluations of all steps taken
         self.switch_seconds = 0.0   # wall time spent in switching passes (bench/: the switching share)
         self.passes_in_launch = 0   # passes whose marks ran inside a serial launch: not in switch_seconds
-        self._last_pass_step = -1   # the step count of the last pass, so none runs twice
+        self.pass_count = 0   # scheduled passes run (sim.schedule.full_pass reads it)
+        self.pass_wait = 0    # finest steps before the next scheduled pass may run
         cpu = current_arch_name() in ("x64", "arm64")
         # the serial path only on the CPU: on a GPU it would run on one thread
         self.serial_max_active = serial_max_active() if cpu else 0
@@ -223,35 +251,59 @@ class Simulator:
         self.bind()
 
     # ------------------------------------------------------------ stepping
+    @property
+    def cycle_levels(self):
+        """log2 of the finest steps in a cycle for the active set now (TimeStepping.cycle_levels;
+        0 without one: every level at the step ``advance`` is given)."""
+        if self.time_stepping is None:
+            return 0
+        return self.time_stepping.cycle_levels(self.coarsest_active_level, self.finest_active_level)
+
+    @property
+    def cycle_steps(self):
+        return 2 ** self.cycle_levels
+
+    def finest_step_limit(self):
+        """The longest step of the finest active level the active set allows now, s."""
+        return self.time_stepping.finest_step(np.nonzero(self.level_counts)[0])
+
+    def level_steps(self, h):
+        """{level: its step, s} of the active levels when the finest steps h."""
+        finest, multirate = self.finest_active_level, self.cycle_levels > 0
+        return {int(level): h * 2.0 ** (finest - level) if multirate else h for level in np.nonzero(self.level_counts)[0]}
+
     def step(self, dt_limit=math.inf):
-        """One time step no longer than dt_limit (s); returns the SwitchResult of its pass."""
+        """One cycle (one step with one level active, or global stepping) no longer than
+        dt_limit (s), its switching pass before it if due; returns the pass's SwitchResult."""
         switched = self._pass_if_due()
-        dt = min(self.time_stepping.dt_for(self.finest_active_level), dt_limit)
-        self.advance(dt, 1)
-        self.time += dt
-        self.step_count += 1
+        cycle = self.cycle_steps
+        h = min(self.finest_step_limit(), dt_limit / cycle)
+        done, _ = self.advance(h, cycle)
+        self.time += h * cycle
+        self.step_count += done
         return switched
 
     def advance_to(self, end_time):
-        """Steps until ``end_time`` (s) in equal steps, as few as the stable dt allows (not full
-        steps and a short last one: sim.timestep.equal_steps), with a switching pass before
-        every switch_interval-th step, as ``step`` would. Returns (steps taken, SwitchResult
-        summed over the passes). The steps with one dt between two passes go to the device
-        together: on the CPU a small active set takes them in one serial launch, passes
-        included; else one launch a step. Steps of the same dt from one call to the next are
-        what keeps the energy bounded."""
+        """Whole cycles until ``end_time`` (s), of equal length, as few as the stable steps allow
+        (not full cycles and a short last one: sim.timestep.equal_steps), with the switching
+        passes at cycle boundaries (sim.schedule). Returns (finest steps taken, SwitchResult
+        summed over the passes). The steps between two passes go to the device together: on
+        the CPU a small active set takes them in one serial launch, passes included; else one
+        launch a step. Steps of the same length from one call to the next are what keeps the
+        energy bounded; a switch that changes the levels splits the time left anew."""
         from sim.timestep import equal_steps
 
         taken, refined, coarsened = 0, 0, 0
-        limit, left = None, 0   # the dt limit the rest of the interval is split for, and its steps left
+        limit, left = None, 0   # (finest step limit, cycle) the rest is split for, and its finest steps left
         while end_time - self.time > 1e-12 * end_time:   # relative: frames of any length take steps
             in_launch = self._passes_in_launch()   # decided before the pass: it may change the path
             switched = NO_SWITCH if in_launch else self._pass_if_due()
             refined += switched.refined
             coarsened += switched.coarsened
-            if self.time_stepping.dt_for(self.finest_active_level) != limit:   # the first, or a level changed
-                limit = self.time_stepping.dt_for(self.finest_active_level)
-                left, dt = equal_steps(end_time - self.time, limit)
+            if (self.finest_step_limit(), self.cycle_steps) != limit:   # the first, or the levels changed
+                limit = (self.finest_step_limit(), self.cycle_steps)
+                cycles, length = equal_steps(end_time - self.time, limit[0] * limit[1])
+                left, dt = cycles * limit[1], length / limit[1]
             full, switched = self.advance(dt, left if in_launch else min(left, self._steps_to_next_pass()),
                                           passes=in_launch)
             refined += switched.refined
@@ -265,28 +317,28 @@ class Simulator:
             taken += full
         return taken, SwitchResult(refined, coarsened)
 
-    def _pass_due(self, step_count):
-        """A switching pass is due before step ``step_count`` and has not run yet."""
-        return (self.switching is not None and step_count % self.switch_interval == 0
-                and step_count != self._last_pass_step)
+    def _pass_due(self):
+        return self.switching is not None and pass_due(self.substep, self.pass_wait)
 
     def _pass_if_due(self):
-        if not self._pass_due(self.step_count):
+        if not self._pass_due():
             return NO_SWITCH
         began = time.perf_counter()   # the pass reads counts back, so it has finished here
-        switched = self.switch_levels(full=self.switching.full_pass(self.step_count // self.switch_interval))
-        self._last_pass_step = self.step_count
+        switched = self.switch_levels(full=full_pass(self.pass_count, self.switching.full_every))
+        self.pass_count += 1
+        self.pass_wait = self.switch_interval
         self.switch_seconds += time.perf_counter() - began
         return switched
 
-    def _steps_to_next_pass(self, step_count=None):
-        """Steps from ``step_count`` (the current one unless given) to the next pass not yet run."""
-        step_count = self.step_count if step_count is None else step_count
+    def _steps_to_next_pass(self):
+        """Finest steps to the next scheduled pass not yet run (0: due now)."""
         if self.switching is None:
             return math.inf
-        if self._pass_due(step_count):
-            return 0
-        return self.switch_interval - step_count % self.switch_interval
+        cycle = self.cycle_steps
+        to_boundary = (cycle - self.substep) % cycle
+        if self.pass_wait <= to_boundary:
+            return to_boundary
+        return to_boundary + cycle * math.ceil((self.pass_wait - to_boundary) / cycle)
 
     def _passes_in_launch(self):
         """Whether the switching passes run inside the serial steps' launch: a separate launch
@@ -294,56 +346,69 @@ class Simulator:
         return self.switching is not None and self._serial()
 
     def advance(self, dt, count=1, passes=False):
-        """``count`` steps of symplectic Euler with one dt (s): one serial launch for all on the
-        CPU when the active set is small, else one launch a step. No switching pass unless
-        ``passes`` (the serial path only): then the passes due among the steps run in the same
-        launch, and it stops at the first that marks a switch, which is applied here. Returns
-        (steps taken, SwitchResult of that pass)."""
+        """``count`` finest steps of dt (s) from the current step of the cycle: one serial launch
+        for all on the CPU when the active set is small, else one launch a step. No switching
+        pass unless ``passes`` (the serial path only): then the passes due among the steps run
+        in the same launch, and it stops at the first that marks a switch, which is applied
+        here. Returns (steps taken, SwitchResult of that pass)."""
         self.last_dt = dt   # what a frame's stats report
         paths = self.contact.path_moving or self.prescribed.count   # uploaded PATH_CAPACITY steps a launch
+        cycle = self.cycle_steps
+        capacity = PATH_CAPACITY - PATH_CAPACITY % cycle if cycle <= PATH_CAPACITY else PATH_CAPACITY   # whole cycles
         done = 0
         while done < count:
-            batch = min(count - done, PATH_CAPACITY) if paths else count - done
+            batch = min(count - done, capacity) if paths else count - done
             if paths:
                 self.contact.place(self.time + done * dt, dt, batch)
                 self.prescribed.place(self.time + done * dt, dt, batch)
-            taken, switched = self._launch(dt, batch, passes, self.step_count + done)
+            taken, switched = self._launch(dt, batch, passes)
             done += taken
             self.contact.impulse_time += dt * taken
             if switched.switched:
                 return done, switched
         return done, NO_SWITCH
 
-    def _launch(self, dt, count, passes, step_count):
-        """``count`` steps from step ``step_count`` on; returns (steps taken, SwitchResult)."""
+    def _launch(self, dt, count, passes):
+        """``count`` finest steps from the current one; returns (steps taken, SwitchResult)."""
+        # multi-rate mode takes the kernels' multi-rate path even with one level (its kicks then
+        # scale by 2^0): tests/test_multirate.py checks it gives global stepping's bits
+        multirate = int(self.time_stepping is not None and self.time_stepping.mode == "multirate")
         if not self._serial():
             for row in range(count):
-                self.kernels["advance_parallel"](dt, 1, row, NEVER, 1, 0, 1, 0)
+                self.kernels["advance_parallel"](dt, 1, row, self.substep, multirate, 0, NEVER, 1, 0, 1)
+                self._stepped(1)
+            self.pass_wait -= count
             return count, NO_SWITCH
         if not passes:
-            self.kernels["advance_serial"](dt, count, 0, NEVER, 1, 0, 1, 0)
+            self.kernels["advance_serial"](dt, count, 0, self.substep, multirate, 0, NEVER, 1, 0, 1)
+            self._stepped(count)
+            self.pass_wait -= count
             return count, NO_SWITCH
-        taken, refined, coarsened, ran = self.kernels["advance_serial"](
-            dt, count, 0, self._steps_to_next_pass(step_count), self.switch_interval, *self.pass_schedule(step_count),
-            0)
-        self.passes_in_launch += int(ran)
+        taken, refined, coarsened, ran, wait = self.kernels["advance_serial"](
+            dt, count, 0, self.substep, multirate, 0, self.pass_wait, self.switch_interval, self.pass_count,
+            self.switching.full_every)
+        taken, ran = int(taken), int(ran)
+        self._stepped(taken)
+        self.passes_in_launch += ran
+        self.pass_count += ran
+        self.pass_wait = int(wait)
         switched = SwitchResult(int(refined), int(coarsened))
         if switched.switched:
             began = time.perf_counter()
-            self._last_pass_step = step_count + int(taken)
             self._take_counts(self.apply_switches())
             self.switch_seconds += time.perf_counter() - began
-        return int(taken), switched
+        return taken, switched
+
+    def _stepped(self, count):
+        """Count ``count`` finest steps taken from the current step of the cycle."""
+        start, cycle = self.substep, len(self._kick_evaluations)
+        whole, rest = divmod(count, cycle)
+        ahead = [self._kick_evaluations[(start + s) % cycle] for s in range(rest)]
+        self.element_evaluations += whole * sum(self._kick_evaluations) + sum(ahead)
+        self.substep = (start + count) % cycle
 
     def _serial(self):
         return 0 < self.active_count <= self.serial_max_active
-
-    def pass_schedule(self, step_count):
-        """The serial launch's (phase, full_every) from step ``step_count``: the pass before its
-        step s is the ((phase + s) // switch_interval)-th of the run, up to a multiple of
-        full_every (SwitchingOptions.full_pass), as a host pass at that step would be."""
-        every = self.switching.full_every
-        return step_count % (self.switch_interval * every), every
 
     # ------------------------------------------------------------ statics
     def solve_static(self, tol, max_steps, stall_steps=STALL_STEPS, check_every=16):
@@ -355,7 +420,8 @@ class Simulator:
         It gives up after max_steps, or stall_steps without a tenth off the residual (in f32
         rounding puts a floor of about 1e-2 under it for small strains: use f64 for tight tols).
         The contact impulses of the last check_every steps remain to be read as forces.
-        Prescribed displacements stand still at their values at self.time too.
+        Prescribed displacements stand still at their values at self.time too. Every level
+        steps at the finest active level's step (global stepping); call it at a cycle boundary.
         Returns StaticResult(steps, residual ratio, converged)."""
         self.contact.place(self.time)
         self.prescribed.place(self.time)
@@ -373,9 +439,11 @@ class Simulator:
                 coarsened += switched.coarsened
                 dt = self.time_stepping.dt_for(self.finest_active_level)   # after the pass: a refinement shortens it
                 kernel = self.kernels["advance_serial" if self._serial() else "advance_parallel"]
-                kernel(dt, 1, 0, NEVER, 1, 0, 1, 1)
+                kernel(dt, 1, 0, 0, 0, 1, NEVER, 1, 0, 1)   # every level at the finest step
+                self.element_evaluations += self.active_count
                 self.contact.impulse_time += dt
                 self.step_count += 1
+                self.pass_wait -= 1
             steps += check_every
             sums = reductions.to_numpy()
             residual, acting = sums[Sum.RESIDUAL], sums[Sum.ACTING]
@@ -389,7 +457,10 @@ class Simulator:
     # ------------------------------------------------------------ switching
     def switch_levels(self, options=None, full=True):
         """One pass of paper 5 (with the run's options unless given); full: the recovery indicator
-        and coarsening too (SwitchingOptions.full_pass). Returns a SwitchResult."""
+        and coarsening too (sim.schedule.full_pass). At a cycle boundary only: a switch within a
+        cycle would cut a coarse level's step short. Returns a SwitchResult."""
+        if self.substep != 0:
+            raise RuntimeError(f"a switching pass within a cycle (at its finest step {self.substep})")
         if options is not None and options != self.switching:
             previous = self.switching
             self.switching = options
@@ -418,8 +489,8 @@ class Simulator:
         fill(self.switcher.tet_switch, Switch.KEEP)
         self._take_counts(self.apply_switches())
         if self.serial_max_active > 0:   # the CPU
-            self.kernels["advance_serial"](0.0, 0, 0, NEVER, 1, 0, 1, 0)   # no step: compiled only
-        self.kernels["advance_parallel"](0.0, 1, 0, NEVER, 1, 0, 1, 0)   # a step of dt 0 changes no position
+            self.kernels["advance_serial"](0.0, 0, 0, 0, 1, 0, NEVER, 1, 0, 1)   # no step: compiled only
+        self.kernels["advance_parallel"](0.0, 1, 0, 0, 1, 0, NEVER, 1, 0, 1)   # a step of dt 0 changes no position
 
     # ------------------------------------------------------------ setting the state
     def reset(self, level):
@@ -431,7 +502,10 @@ class Simulator:
         self._rebuilt()
         self.time = 0.0
         self.step_count = 0
-        self._last_pass_step = -1
+        self.substep = 0
+        self.pass_count = 0
+        self.pass_wait = 0
+        self.element_evaluations = 0
         self.switch_seconds = 0.0
         self.passes_in_launch = 0
         self.last_dt = 0.0   # no step yet
@@ -449,7 +523,11 @@ class Simulator:
         """What the host keeps of the counts (sim.slots.Count) a rebuild returns."""
         self.contact.forget_offsets()   # the active tets changed
         self.finest_active_level = int(counts[Count.FINEST_LEVEL])
+        self.coarsest_active_level = int(counts[Count.COARSEST_LEVEL])
         self.active_count = int(counts[Count.ACTIVE])
+        self.level_counts = self.active.level_active_count.to_numpy().astype(np.int64)
+        self._kick_evaluations = kick_evaluations(self.level_counts.tolist(), self.coarsest_active_level,
+                                                  self.finest_active_level, self.cycle_levels)
 
     def set_positions(self, x):
         """Positions (N, 3) m, cast to the arrays' float type; hanging vertices follow their masters."""
@@ -461,15 +539,17 @@ class Simulator:
         self.state.v.from_numpy(as_real(v))
         self.kernels["resolve_hanging"]()
 
-    def compute_forces(self):
-        """The force pass alone: fills f and tet_strain (tests and tools); returns f (N, 3)."""
-        self.kernels["compute_forces"]()
+    def compute_forces(self, from_level=0):
+        """The force pass alone, of the active tets of levels from_level on: fills f and their
+        tet_strain (tests and tools); returns f (N, 3)."""
+        self.kernels["compute_forces"](int(self.level_counts[:from_level].sum()))
         return self.scratch["f"].to_numpy()
 
-    def constrained_forces(self):
-        """The force pass with the hanging vertices' forces passed to their masters: minus
-        the gradient of the energy in the degrees of freedom (tests and tools)."""
-        self.kernels["compute_forces"]()
+    def constrained_forces(self, from_level=0):
+        """The force pass (of levels from_level on) with the hanging vertices' forces passed to
+        their masters: minus the gradient of the energy in the degrees of freedom (tests and
+        tools)."""
+        self.kernels["compute_forces"](int(self.level_counts[:from_level].sum()))
         self.kernels["gather_to_masters"]()
         return self.scratch["f"].to_numpy()
 

@@ -17,6 +17,7 @@ from sim.active_set import constrained_value, rebuild_stages, resolve_hanging
 from sim.arrays import fill, zeros
 from sim.backend import shared_func
 from sim.scene import Levels
+from sim.schedule import full_pass
 from sim.slots import Count, Parameter, Sum
 
 _DEFAULTS = Levels()   # the one home of the defaults
@@ -62,7 +63,7 @@ class SwitchingOptions:
 
     def full_pass(self, index):
         """Whether the ``index``-th scheduled pass of a run (from 0) is a full one."""
-        return index % self.full_every == 0
+        return full_pass(index, self.full_every)
 
     def parameters(self):
         """{sim.slots.Parameter: value} of the options the passes read (recovery_tol 0: off)."""

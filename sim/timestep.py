@@ -1,11 +1,10 @@
-"""The stable explicit time step of each level (DESIGN.md 3, 3.1), computed once at set-up,
-and what a run of a given length costs in steps."""
+"""The stable explicit time step of each level (docs/method.md, "Time stepping"), computed
+once at set-up, and what a run of a given length costs in steps."""
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from sim.body import characteristic_lengths
 from sim.elements import shape
 
 
@@ -27,38 +26,22 @@ def _per_level(tree, values):
 
 
 def stable_dt_per_level(tree, C, D, density):
-    """(L,) limits with viscosity and (L,) without, s, for the tree's element order.
+    """(L,) limits with viscosity and (L,) without, s, for the tree's element order: a bound
+    per level, omega_max^2 <= max over its tets of lambda_max(M_e^-1 K_e) (the element
+    eigenvalue inequality, with the element's lumped masses), dt = (2 / omega)(sqrt(1 + z^2)
+    - z) with z = omega tau / 2, tau = lambda_max(D) / lambda_max(C). The eigenproblem is
+    solved once per distinct tet class (shape up to scale and translation, constants,
+    density): a box body has a handful.
 
     C, D: (T, 6, 6) per tet; density: (T,) kg/m^3."""
-    if tree.quadratic:
-        return quadratic_dt_per_level(tree, C, D, density)
-    return linear_dt_per_level(tree, C, D, density)
-
-
-def linear_dt_per_level(tree, C, D, density):
-    """CFL estimate per level: min over its tets of (h / c)(sqrt(1 + z^2) - z), h the smallest
-    altitude, c = sqrt(lambda_max(C) / rho), z = c tau / h the viscous damping ratio of the
-    highest mode with tau = lambda_max(D) / lambda_max(C)."""
-    h = characteristic_lengths(tree)
-    tau, stiffness = _relaxation_time(C, D)
-    c = np.sqrt(stiffness / density)
-    dt = h / c * _viscous_factor(c * tau / h)
-    return _per_level(tree, dt), _per_level(tree, h / c)
-
-
-def quadratic_dt_per_level(tree, C, D, density):
-    """Rigorous bound per level: omega_max^2 <= max over tets of lambda_max(M_e^-1 K_e) (the
-    element eigenvalue inequality, HRZ masses), dt = (2 / omega)(sqrt(1 + z^2) - z) with
-    z = omega tau / 2. The 30x30 eigenproblem is solved once per distinct tet class (shape
-    up to scale and translation, constants, density): a box body has a handful."""
+    frequency_squared = shape.max_frequency_squared if tree.quadratic else shape.linear_max_frequency_squared
     scale = np.cbrt(tree.tet_rest_volume)[:, None, None]
     key = np.concatenate([np.round(tree.tet_Dm_inv * scale, 10).reshape(len(scale), -1),
                           np.round(C.reshape(len(C), -1) / np.abs(C).max(), 12),
                           np.round(density / density.max(), 12)[:, None],
                           tree.tet_level[:, None]], axis=1)   # level: the volume scale
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    omega2 = shape.max_frequency_squared(tree.tet_Dm_inv[first], tree.tet_rest_volume[first], C[first],
-                                         density[first])
+    omega2 = frequency_squared(tree.tet_Dm_inv[first], tree.tet_rest_volume[first], C[first], density[first])
     omega = np.sqrt(omega2)[inverse.reshape(-1)]
     tau, _ = _relaxation_time(C, D)
     elastic = 2.0 / omega

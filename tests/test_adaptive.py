@@ -1,4 +1,4 @@
-"""Level switching at run time (paper 5, DESIGN.md 6): the cut, hanging vertices, masses,
+"""Level switching at run time (paper 5, docs/method.md): the cut, hanging vertices, masses,
 momentum, closed surfaces, no flicker, locality, and agreement with the uniform pipeline.
 
 These tests drive the Simulator with hand-made constants (the fine C at every level and
@@ -291,18 +291,10 @@ def test_light_passes_check_the_condition_alone(tree, free_sim):
         reset_ranges(tree, sim)
 
 
-@pytest.mark.parametrize("interval, every", [(1, 1), (1, 3), (8, 2), (5, 4)])
-def test_the_serial_launch_takes_the_passes_the_host_would(interval, every):
-    """advance_serial_switching decides full or light from (phase, full_every) and its own step
-    index; for every launch start and step it must pick what SwitchingOptions.full_pass picks
-    for the same pass of the run from the host (the run's pass index, step // interval)."""
-    options = SwitchingOptions(max_level=1, recovery_tol=0.2, recovery_every=every)
-    sim = type("Schedule", (), dict(switching=options, switch_interval=interval))()
-    for start in range(3 * interval * every + 2):
-        phase, full_every = Simulator.pass_schedule(sim, start)
-        assert 0 <= phase < interval * every and full_every == every
-        for s in range(2 * interval * every + 1):
-            if (start + s) % interval == 0:
-                in_launch = ((phase + s) // interval) % full_every == 0
-                assert in_launch == options.full_pass((start + s) // interval), (start, s)
+def test_full_and_light_passes_alternate_as_the_options_say():
+    """sim.schedule.full_pass, which the host and the serial launch both call: every
+    recovery_every-th pass from the first is full; without the indicator every pass is."""
+    for every in (1, 2, 3):
+        options = SwitchingOptions(max_level=1, recovery_tol=0.2, recovery_every=every)
+        assert [options.full_pass(i) for i in range(7)] == [i % every == 0 for i in range(7)]
     assert SwitchingOptions(max_level=1, recovery_tol=None, recovery_every=3).full_every == 1

@@ -1,21 +1,12 @@
 """Runs repeat bitwise: the default cantilever against a recorded reference, and after ``reset``.
 
-The reference (tests/data/cantilever_30_frames.npz) runs the linear elements that were the
-default before issue 13. It was recorded before the ``sim/`` restructuring (issue 12), and
-again after: the momentum correction of switches (issue 15); the like-with-like level
-selection condition (issue 14: the homogeneous cantilever's ranges are unbounded, so only the
-recovery indicator refines it); the energy-norm recovery indicator (issue 15); the step after
-a switching pass taking the dt of the finer level it may have made (issue 16's batched
-steps); frames split into equal steps (issue 18: a short last step a frame pumped the highest
-modes); the extensive recovery estimate (a level-l tet held to 8^-l of a level-0 tet's squared
-error) with its default tolerance 0.2 (issue 15); the indicator and coarsening every second
-pass (Levels.recovery_every 2, issue 15: the tip after 30 frames -25.12 mm against -20.57, the
-swing's phase; its largest deflection 202.1 against 197.6 mm). It must keep coming out
-bitwise: a change that alters any result of the linear path shows up here. Bitwise holds for
-one build on one processor (Taichi compiles with fast math for the host's instruction set), so
-on another processor the run is compared with a tolerance instead, and the test says so. Regenerate
-deliberately, when a change is meant to alter results, with
-``python tests/test_bitwise.py --record`` and say why in the commit.
+The reference (tests/data/cantilever_30_frames.npz) is 30 frames of the default cantilever
+with the paper's linear elements, adaptive, multi-rate. Any change that alters a result of
+that path shows up here. Bitwise holds for one build on one processor (Taichi compiles with
+fast math for the host's instruction set), so on another processor the run is compared with
+a tolerance instead, and the test says so. Regenerate deliberately, when a change is meant
+to alter results, with ``python tests/test_bitwise.py --record`` and say why in the commit
+(the history of the reference is in the commit log).
 """
 import csv
 import dataclasses

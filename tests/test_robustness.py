@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from sim.backend import init_taichi
+from sim.simulator import SERIAL_ENV, SERIAL_MAX_ACTIVE
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAIN_TIMEOUT = 240  # s, any one subprocess; a hang fails the test instead of stalling the suite
@@ -90,6 +91,9 @@ if unstable_from:
     class UnstableStepping(TimeStepping):
         def dt_for(self, finest_level):  # 4x the scene's step (1.6x the stable limit)
             return 4.0 * super().dt_for(finest_level)
+
+        def finest_step(self, active_levels):
+            return 4.0 * super().finest_step(active_levels)
 
     plain_advance = Run.advance_frame
 
@@ -733,10 +737,11 @@ def test_keyboard_interrupt_inside_the_precompute_leaves_the_cache_clean(tmp_pat
 
 
 # ------------------------------------------------------------------ 4. determinism
-def test_runs_are_bitwise_identical_with_one_or_two_threads(tmp_path, wrapper):
+def test_runs_are_bitwise_identical_with_one_two_or_four_threads(tmp_path, wrapper):
     """The same scene gives identical stats.csv (every column but step_ms, a wall time) and
     bitwise identical final positions and velocities: twice with --deterministic (one CPU
-    thread), twice with two threads (uniform and adaptive), and one thread against two.
+    thread), twice with two threads (uniform and adaptive), one thread against two and four
+    (adaptive, multi-rate), and the serial launch path against the parallel one.
 
     Why this holds in parallel: the active list and the vertex lists are built in index
     order, forces, masses and nodal strains are gathered per vertex over a fixed list of
@@ -745,15 +750,17 @@ def test_runs_are_bitwise_identical_with_one_or_two_threads(tmp_path, wrapper):
     of the tip displacement: f32 noise tipped switching thresholds.)"""
     scene = write_cantilever(tmp_path, cells=(8, 2, 2))
 
-    def launch(tag, *flags):
+    def launch(tag, *flags, env):
         args = [scene, "--headless", "--renderer", "null", "--no-video", "--frames", "12", "--out", tmp_path / tag]
-        return start_main(wrapper, args + list(flags), env={"ROBUST_DUMP": str(tmp_path / f"{tag}.npy")})
+        return start_main(wrapper, args + list(flags), env=dict(env, ROBUST_DUMP=str(tmp_path / f"{tag}.npy")))
 
     runs = {"one_a": ["--deterministic"], "one_b": ["--deterministic"], "uniform_a": ["--mode", "uniform"],
-            "uniform_b": ["--mode", "uniform"], "adaptive_a": [], "adaptive_b": []}
+            "uniform_b": ["--mode", "uniform"], "adaptive_a": [], "adaptive_b": [], "four": [], "serial": []}
+    # tests/conftest.py puts every run on the parallel path; "serial" takes the CPU default
+    env = {"four": {"TI_CPU_MAX_NUM_THREADS": "4"}, "serial": {SERIAL_ENV: str(SERIAL_MAX_ACTIVE)}}
     tags = list(runs)
-    for pair in (tags[0:2], tags[2:4], tags[4:6]):  # two at a time: two cores
-        processes = [launch(tag, *runs[tag]) for tag in pair]
+    for pair in (tags[0:2], tags[2:4], tags[4:6], tags[6:8]):  # two at a time: two cores
+        processes = [launch(tag, *runs[tag], env=env.get(tag, {})) for tag in pair]
         for process in processes:
             status, _, err = finish(process)
             assert status == 0, err
@@ -769,5 +776,6 @@ def test_runs_are_bitwise_identical_with_one_or_two_threads(tmp_path, wrapper):
         assert stats(f"{mode}_a") == stats(f"{mode}_b"), mode
         a, b = np.load(tmp_path / f"{mode}_a.npy"), np.load(tmp_path / f"{mode}_b.npy")
         assert np.all(np.isfinite(a)) and a.tobytes() == b.tobytes(), f"{mode}: max difference {np.abs(a - b).max()}"
-    assert stats("one_a") == stats("adaptive_a"), "one thread and two threads must agree"
-    assert np.load(tmp_path / "one_a.npy").tobytes() == np.load(tmp_path / "adaptive_a.npy").tobytes()
+    for tag, what in (("adaptive_a", "two threads"), ("four", "four threads"), ("serial", "the serial path")):
+        assert stats("one_a") == stats(tag), f"one thread and {what} must agree"
+        assert np.load(tmp_path / "one_a.npy").tobytes() == np.load(tmp_path / f"{tag}.npy").tobytes(), what

@@ -1,7 +1,8 @@
 """The quadratic (10-node) tetrahedron in numpy: the element stiffness and HRZ masses, over
-the shape functions and 4-point rule of hierarchy.shape (DESIGN.md 3.1). The set-up
-(stable time step, embedded surfaces) uses it, the tests check the Taichi kernels against
-it; the kernels in sim.elements.quadratic mirror it.
+the shape functions and 4-point rule of hierarchy.shape (docs/method.md), and the linear
+tetrahedron's stiffness and lumped masses. The set-up (stable time step, embedded surfaces)
+uses them, the tests check the Taichi kernels against them; the kernels in sim.elements
+mirror them.
 """
 import numpy as np
 
@@ -49,3 +50,12 @@ def max_frequency_squared(Dm_inv, volume, C, density):
     scale = 1.0 / np.sqrt(m)
     K = stiffness_matrix(Dm_inv, volume, C)
     return np.linalg.eigvalsh(scale[..., :, None] * K * scale[..., None, :])[..., -1]
+
+
+def linear_max_frequency_squared(Dm_inv, volume, C, density):
+    """(...,) largest eigenvalue of M_e^-1 K_e of linear (4-node) tets, 1/s^2, with the lumped
+    masses rho V / 4: the element eigenvalue inequality's bound, as for the quadratic tet."""
+    B = strain_matrix(barycentric_gradients(Dm_inv))   # (..., 6, 12): the strain is constant
+    K = np.asarray(volume)[..., None, None] * np.swapaxes(B, -1, -2) @ C @ B
+    m = 0.25 * np.asarray(density) * np.asarray(volume)
+    return np.linalg.eigvalsh(K)[..., -1] / m
