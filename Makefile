@@ -4,13 +4,11 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 # Taichi's offline kernel cache keeps 100 MB by default and then drops the least recently used
-# quarter: the suite, the fuzzer and the benchmark compile more than that (one set of kernels per
-# field layout), so each evicted the others' and the next suite compiled cold (48 min instead of
-# 12 here). Every ti.init of these targets, subprocesses included, reads this (not part of the
-# kernels' cache keys: a cached kernel still loads after changing it).
+# quarter; the suite, the fuzzer and the benchmark together use more. Every ti.init of these
+# targets, subprocesses included, reads this (not part of the kernels' cache keys).
 export TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES ?= 1073741824
 
-.PHONY: demo test fuzz bench bench-paper info clean
+.PHONY: demo test test-fast fuzz bench info clean
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,18 +25,18 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
-# random valid and invalid scenes run for a few frames each, over every field layout: make fuzz N=1000
+# the fast tier for an edit-run loop: hierarchy, precompute, scene validation, a short run per element order
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m fast tests
+
+# random valid and invalid scenes run for a few frames each: make fuzz N=1000
 N ?= 200
 fuzz: $(STAMP)
 	$(PY) tests/fuzz_runs.py --count $(N)
 
-# cost at equal accuracy against converged references, both orders, adaptive and uniform (bench/results.md)
+# cost at equal accuracy against converged references, both orders, adaptive and uniform (docs/performance.md)
 bench: $(STAMP)
 	$(PY) bench/run.py
-
-# the first round: the paper's method (linear elements) against uniform, stepped in lockstep (bench/paper.md)
-bench-paper: $(STAMP)
-	$(PY) bench/paper.py
 
 info: $(STAMP)
 	$(PY) main.py scenes/cantilever.py --info

@@ -1,4 +1,4 @@
-"""Scene variants, beam theory and run configurations of the benchmark (DESIGN.md 8, issue 8).
+"""Scene variants, beam theory and run configurations of the benchmark (docs/performance.md).
 
 Everything here is plain Python/numpy; bench/run.py drives Taichi.
 """
@@ -13,7 +13,7 @@ if ROOT not in sys.path:
 SCENES_DIR = os.path.join(ROOT, "scenes")
 CANTILEVER = os.path.join(SCENES_DIR, "cantilever.py")
 
-# The two material settings (issue 8). Strains at the clamped root, static: 0.6 % (small),
+# The two material settings. Strains at the clamped root, static: 0.6 % (small),
 # 24 % (large); the coarse levels admit about 3.6 % (linear_tol 0.05).
 SETTINGS = {
     "small": dict(E=2.0e7, label="small deformation (stiff beam, E = 2e7 Pa)"),

@@ -1,4 +1,4 @@
-"""Linear against quadratic tetrahedra on the stiff cantilever, side by side (issue 13, DESIGN.md 3.1, 8).
+"""Linear against quadratic tetrahedra on the stiff cantilever, side by side (issue 13, docs/method.md).
 
     .venv/bin/python bench/elements.py           full run (about 5 min on 2 CPU cores), writes bench/elements.*
     .venv/bin/python bench/elements.py --quick   fewer levels and steps, writes to a temporary folder

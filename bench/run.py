@@ -1,4 +1,4 @@
-"""The benchmark (`make bench`; DESIGN.md 8, issue 16): what each tip accuracy costs, adaptive
+"""The benchmark (`make bench`; docs/performance.md): what each tip accuracy costs, adaptive
 against uniform runs of both element orders, every tip measured against a converged reference.
 
     python bench/run.py           full run (about 12 min on 2 idle cores, kernels cached), writes bench/results.{json,md,png}
@@ -6,7 +6,7 @@ against uniform runs of both element orders, every tip measured against a conver
     python bench/run.py --report  tables and plot again from bench/results.json
     python bench/run.py --out DIR write the outputs there
 
-Settings (issue 16): "small", the stiff cantilever (E = 2e7 Pa, root strain 0.6 %) with the
+Settings: "small", the stiff cantilever (E = 2e7 Pa, root strain 0.6 %) with the
 scene's 2 cubes across the height at level 0; "small_coarse_base", the same beam with one cube
 across, where uniform quadratic level 0 is too coarse and adaptivity has to work; "large", the
 soft beam (E = 5e5 Pa, root strain 24 %) on the scene's mesh; "large_coarse_base", the soft
@@ -385,7 +385,7 @@ def real_time(cfg):
     from sim.render import FrameWriter, make_viewer
     paths = [p for p in scene_files() if cfg["real_time_scenes"] == "all"
              or os.path.basename(p) in cfg["real_time_scenes"]]
-    null, images, frames_timed, renderer = {}, {}, {}, None
+    null, images, frames_timed, renderer, finest_share = {}, {}, {}, None, {}
     for path in paths:
         name = os.path.basename(path)
         scene = load_scene(path)
@@ -402,11 +402,13 @@ def real_time(cfg):
                 writer = FrameWriter(tempfile.mkdtemp(prefix="bench-frames-"), video=False,
                                      fps=round(1 / scene.simulation.frame_time))
                 writer.write(viewer.render(surface_frame(run, scene.render.color_by)))   # compiles
-            wall, frames = 0.0, 0
+            wall, frames, shares = 0.0, 0, []
+            finest_tets = run.tree.level_tet_count[run.finest_allowed]
             while frames < (frames_timed[name] or frame_limit) and (with_images or wall < cfg["real_time_wall_s"]):
                 common.sync()
                 began = time.perf_counter()
-                run.advance_frame()
+                stats = run.advance_frame()
+                shares.append(stats.active_per_level[run.finest_allowed] / finest_tets)
                 if with_images:
                     writer.write(viewer.render(surface_frame(run, scene.render.color_by)))
                 common.sync()
@@ -418,9 +420,12 @@ def real_time(cfg):
                 images[name] = run.time / wall
             else:
                 null[name], frames_timed[name] = run.time / wall, frames
+                finest_share[name] = float(np.mean(shares))
         log(f"real time {name}: {null[name]:.4f} (null renderer), {images[name]:.4f} ({renderer}, PNG) simulated s "
-            f"per wall s over {frames_timed[name]} frames")
-    return dict(real_time_factor=null, real_time_factor_images=images, frames=frames_timed, renderer=renderer)
+            f"per wall s over {frames_timed[name]} frames; mean share of the finest level active "
+            f"{100 * finest_share[name]:.1f} %")
+    return dict(real_time_factor=null, real_time_factor_images=images, frames=frames_timed, renderer=renderer,
+                finest_level_share=finest_share)
 
 
 def worst_case(cfg):
@@ -504,7 +509,8 @@ def equal_accuracy(settings):
 
 
 def goals(result):
-    """Issue 16's goals, each with its measured figure and whether it is met (None: not measured)."""
+    """The goals, keyed by name, each with its measured figure and whether it is met (None: not
+    measured)."""
     rows = {(r["setting"], r["target_error"]): r for r in result["summary"]["equal_accuracy"]}
 
     def ratio(setting, target, key):
@@ -515,7 +521,7 @@ def goals(result):
         return r.get(key + "_lower_bound"), True, r.get("best_adaptive_never_refined")
     out = []
 
-    def goal(text, measured, at_least=None, at_most=None, noisy=True):
+    def goal(name, text, measured, at_least=None, at_most=None, noisy=True):
         """met: None when not measured, or when only a lower bound exists and it falls short;
         within_noise: the figure lies within NOISE of the threshold, so one run cannot decide it."""
         value, bound, never_refined = measured if isinstance(measured, tuple) else (measured, False, None)
@@ -523,25 +529,25 @@ def goals(result):
         met = None if value is None else (value >= at_least if at_least is not None else value <= at_most)
         if bound and not met:
             met = None
-        out.append(dict(goal=text, measured=value, met=met, lower_bound=bound,
+        out.append(dict(name=name, goal=text, measured=value, met=met, lower_bound=bound,
                         within_noise=bool(noisy and value is not None and abs(value / threshold - 1.0) < NOISE),
                         adaptive_never_refined=never_refined))
-    goal("small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run",
+    goal("small_2pct_vs_linear", "small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run",
          ratio("small", 0.02, "speedup_vs_linear"), at_least=30.0)
-    goal("small, 2 %: adaptive no slower than the cheapest uniform quadratic run",
+    goal("small_2pct_vs_quadratic", "small, 2 %: adaptive no slower than the cheapest uniform quadratic run",
          ratio("small", 0.02, "speedup_vs_uniform_quadratic"), at_least=1.0)
-    goal("small_coarse_base, 2 %: adaptive >= 2x cheaper than the cheapest uniform quadratic run",
+    goal("small_coarse_base_2pct", "small_coarse_base, 2 %: adaptive >= 2x cheaper than the cheapest uniform quadratic run",
          ratio("small_coarse_base", 0.02, "speedup_vs_uniform_quadratic"), at_least=2.0)
-    goal("large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order",
+    goal("large_5pct", "large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order",
          ratio("large", 0.05, "speedup_vs_best_uniform"), at_least=2.0)
     wc = result.get("worst_case")
-    goal("everything refined, switching: at most 1.1x uniform per step", wc and wc["ratio_to_uniform"], at_most=1.1)
+    goal("worst_case_per_step", "everything refined, switching: at most 1.1x uniform per step", wc and wc["ratio_to_uniform"], at_most=1.1)
     rt = result["summary"].get("real_time_factor", {}).get("cantilever.py")
-    goal("the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
+    goal("real_time_default_cantilever", "the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
     so = result["summary"].get("step_overhead_ms")
-    goal("step overhead at most 0.03 ms", so, at_most=0.03, noisy=False)
+    goal("step_overhead", "step overhead at most 0.03 ms", so, at_most=0.03, noisy=False)
     share = result["summary"].get("max_switching_share")
-    goal("switching passes under 15 % of the time of every dynamic adaptive run (issue 15)",
+    goal("switching_share", "switching passes under 15 % of the time of every dynamic adaptive run",
          share and share["share"], at_most=0.15)
     return out
 
@@ -562,6 +568,7 @@ def summarize(result):
                              step_overhead_ms_parallel=fixed.get("step_overhead_ms_parallel"),
                              real_time_factor=rt.get("real_time_factor", {}),
                              real_time_factor_images=rt.get("real_time_factor_images", {}),
+                             finest_level_share=rt.get("finest_level_share", {}),
                              worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"),
                              max_switching_share=max_switching_share(result["settings"]))
     result["summary"]["goals"] = goals(result)
@@ -598,7 +605,7 @@ def write_markdown(result, path):
              "the setting's converged reference. Cost: wall time per simulated second, switching passes included, "
              "every run in this one process, one after another" + repeats_text(result["config"]) + ". Switching share: the passes' part of it; where a "
              "small active set's marks run inside the serial steps' launch, their part is estimated "
-             "(bench/common.py switching_seconds).", "", "## Goals (issues 15 and 16)", "",
+             "(bench/common.py switching_seconds).", "", "## Goals", "",
              f"`within noise`: the figure is within {100 * NOISE:.0f} % of the goal, which one run cannot decide; "
              "`never refined`: the cheapest adaptive run stayed at level 0 (uniform L0 plus switching passes).", "",
              "| goal | measured | met |", "|---|---|---|"]
@@ -661,9 +668,12 @@ def write_markdown(result, path):
         rt = result["real_time"]
         lines += [f"Simulated seconds per wall second of each shipped scene as shipped, headless (first frames, "
                   f"set-up not counted): with the null renderer, and writing PNGs ({rt['renderer']}).", "",
-                  "| scene | null renderer | with images | frames timed |", "|---|---|---|---|"]
+                  "| scene | null renderer | with images | frames timed | finest level active (mean) |",
+                  "|---|---|---|---|---|"]
         for name, v in s["real_time_factor"].items():
-            lines.append(f"| {name} | {v:.4f} | {s['real_time_factor_images'][name]:.4f} | {rt['frames'][name]} |")
+            share = rt.get("finest_level_share", {}).get(name)
+            lines.append(f"| {name} | {v:.4f} | {s['real_time_factor_images'][name]:.4f} | {rt['frames'][name]} | "
+                         f"{'-' if share is None else f'{100 * share:.1f} %'} |")
         lines.append("")
     if "worst_case" in result:
         wc = result["worst_case"]

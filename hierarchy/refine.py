@@ -9,7 +9,7 @@ import numpy as np
 # refined tetrahedron sits on TET_EDGES[k].
 TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
-# Bey's child order (DESIGN.md 4.2) written with local labels:
+# Bey's child order (docs/method.md) written with local labels:
 # 0..3 are the parent's vertices, 4 + k is the midpoint of TET_EDGES[k]
 # (x01=4, x02=5, x03=6, x12=7, x13=8, x23=9).
 _X01, _X02, _X03, _X12, _X13, _X23 = 4, 5, 6, 7, 8, 9

@@ -1,5 +1,5 @@
 """Shape functions and quadrature of the 4-node and 10-node tetrahedra, in numpy
-(DESIGN.md 3.1). One home for the element math that the hierarchy (quadratic
+(docs/method.md). One home for the element math that the hierarchy (quadratic
 constraints), the precompute (quadratic sub-problems) and the run time's set-up
 (sim.elements.shape) all need; none of them imports Taichi for it.
 

@@ -9,7 +9,7 @@ Layout (all levels in one set of arrays, ready to upload into Taichi fields):
   midpoint of its parent edge, two vertices of coarser levels;
 - a quadratic tree holds one more vertex level than tet levels: the midpoints of the
   finest tets' edges, so every tet has its 10 nodes (corners, then the midpoints of
-  edges 01, 02, 03, 12, 13, 23) in ``tet_nodes`` (DESIGN.md 3.1).
+  edges 01, 02, 03, 12, 13, 23) in ``tet_nodes`` (docs/method.md).
 """
 from dataclasses import dataclass, field
 
@@ -312,7 +312,7 @@ def build_hierarchy(vertices, tets, levels, surface_mesh=None, name="mesh", quad
 
 def quadratic_constraints(tree):
     """Each vertex's quadratic interpolation from its grandparent, and whether it can hang
-    (DESIGN.md 6.2, 3.1).
+    (docs/method.md).
 
     A vertex of level k >= 2 is the midpoint of a level-(k-1) edge, which lies on an edge,
     on a face or inside its level-(k-2) grandparent G. Its masters are G's 10 nodes and its

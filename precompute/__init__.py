@@ -1,4 +1,4 @@
-"""Precomputation (paper 4, DESIGN.md 5): coarse C and D and level selection conditions, cached on disk."""
+"""Precomputation (paper 4, docs/method.md): coarse C and D and level selection conditions, cached on disk."""
 from precompute.homogenize import PrecomputeResult, TetCurves, precompute_levels, relax_subproblem
 from precompute.plot import plot_curves
 

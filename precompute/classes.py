@@ -1,4 +1,4 @@
-"""Which coarse tetrahedra pose the same homogenization sub-problem (DESIGN.md 5, "Cost").
+"""Which coarse tetrahedra pose the same homogenization sub-problem (docs/method.md, "Cost").
 
 Two tets pose the same sub-problem when their finest-level descendants, with
 their materials, coincide after removing translation and scale (strain and

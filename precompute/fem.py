@@ -1,5 +1,5 @@
 """St. Venant-Kirchhoff element math over many tetrahedra at once, float64 NumPy, for both
-element orders (DESIGN.md 3, 3.1).
+element orders (docs/method.md).
 
 Symbols, per element e and quadrature point q (linear tets: n = 4 nodes, Q = 1 point;
 quadratic tets: n = 10, Q = 4, see hierarchy.shape.quadrature):

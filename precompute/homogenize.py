@@ -1,4 +1,4 @@
-"""Coarse elastic and viscous constants and level selection conditions (paper 4, DESIGN.md 5).
+"""Coarse elastic and viscous constants and level selection conditions (paper 4, docs/method.md).
 
 For every tet T of every level but the finest, its sub-problem (T's finest
 descendants, their fine C, every fine vertex on T's boundary held on an affine

@@ -1,4 +1,4 @@
-"""Batched relaxation of homogenization sub-problems (paper 4.1, DESIGN.md 5).
+"""Batched relaxation of homogenization sub-problems (paper 4.1, docs/method.md).
 
 A sub-problem is the finest-level descendants of one coarse tet T, as elements of the
 run's order (4-node or 10-node tets). Every fine node on T's boundary follows

@@ -2,7 +2,7 @@
 rotations of 6x6 matrices, and the one symmetric positive-(semi-)definite check.
 
 Voigt order (xx, yy, zz, yz, xz, xy) with engineering shear strains (gamma_yz = 2 E_yz), so
-stress_voigt = C @ strain_voigt with C symmetric positive definite (DESIGN.md 3).
+stress_voigt = C @ strain_voigt with C symmetric positive definite (docs/method.md).
 """
 import numpy as np
 

@@ -1,5 +1,4 @@
 """Anisotropic block: an orthotropic block, stiff along its fibres (x), bent by gravity (paper Fig. 3a)."""
-import _root  # noqa: F401  (lets "python scenes/anisotropic_block.py" find the project)
 
 from sim.materials import orthotropic
 from sim.scene import Box, Levels, Render, Scene, Simulation

@@ -1,5 +1,4 @@
 """Anisotropic block, material frame rotated 90 degrees about z: fibres across the beam (paper Fig. 3b)."""
-import _root  # noqa: F401  (lets "python scenes/anisotropic_block_rotated.py" find the project)
 
 import dataclasses
 

@@ -1,5 +1,4 @@
 """Ball against a wall: the rubber ball thrown at a rigid box bounces off its side, then off the ground."""
-import _root  # noqa: F401  (lets "python scenes/ball_against_wall.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import BoxCollider, Levels, Render, Scene, Simulation, Sphere

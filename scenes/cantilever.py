@@ -1,5 +1,4 @@
 """Cantilever: a soft box fixed to a wall at x = 0 and bent by gravity (the paper's Fig. 2)."""
-import _root  # noqa: F401  (lets "python scenes/cantilever.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import Box, Levels, Render, Scene, Simulation

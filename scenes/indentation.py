@@ -1,7 +1,6 @@
 """Indentation: a rigid sphere pressed slowly into a thick soft block, held, then released."""
 import math
 
-import _root  # noqa: F401  (lets "python scenes/indentation.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import Box, Levels, Render, Scene, Simulation, SphereCollider

@@ -1,5 +1,4 @@
 """Mesh drop: any watertight surface mesh file (OBJ/STL/PLY/GLB) voxelized and dropped (--mesh FILE)."""
-import _root  # noqa: F401  (lets "python scenes/mesh_drop.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import Levels, MeshFile, Render, Scene, Simulation

@@ -1,5 +1,4 @@
 """Rubber ball: a voxelized sphere dropped on the ground, squashing and bouncing (the paper's opening example)."""
-import _root  # noqa: F401  (lets "python scenes/rubber_ball.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import Levels, Render, Scene, Simulation, Sphere

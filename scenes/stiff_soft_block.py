@@ -1,5 +1,4 @@
 """Stiff/soft block: the half near the wall is 20 times stiffer than the free half (paper Fig. 4)."""
-import _root  # noqa: F401  (lets "python scenes/stiff_soft_block.py" find the project)
 
 from sim.materials import isotropic
 from sim.scene import Box, Levels, Render, Scene, Simulation, regions

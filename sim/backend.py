@@ -140,18 +140,19 @@ def lighten_kernel_debug_info():
     return True
 
 
-def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None):
+def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None, offline_cache=True):
     """ti.init on the requested backend; the CPU, with a note on stderr, when it is not available.
 
     arch: "cpu", "cuda", "vulkan" or "metal"; precision: "f32" or "f64", the float type of
     the arrays; deterministic: one CPU thread, so that runs repeat bitwise whatever the
     thread count; cache_dir: Taichi's offline kernel cache (default: Taichi's, or
-    $TI_OFFLINE_CACHE_FILE_PATH). Returns a dict: requested (arch), backend (what runs),
+    $TI_OFFLINE_CACHE_FILE_PATH); offline_cache: False compiles every kernel afresh (tests that
+    must not read the cache). Returns a dict: requested (arch), backend (what runs),
     precision, note (the text printed, or None), taichi (version "1.7.4").
     """
     fp = ti.f64 if precision == "f64" else ti.f32
     backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
-    options = dict(default_fp=fp, offline_cache=True, cfg_optimization=False, opt_level=0)
+    options = dict(default_fp=fp, offline_cache=offline_cache, cfg_optimization=False, opt_level=0)
     if not os.environ.get("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES"):   # Taichi reads it itself, and warns if both say
         options["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
     if not os.environ.get("TI_LOG_LEVEL"):   # Taichi's own variable, if set, says how much it prints

@@ -11,10 +11,10 @@ from typing import Callable
 
 import numpy as np
 
+from sim.errors import SceneError
+
 
 def _scene_error(message):
-    from sim.scene import SceneError   # here: sim.scene imports this module
-
     return SceneError(message)
 
 

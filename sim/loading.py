@@ -73,7 +73,7 @@ def load_scene(path):
     if os.path.splitext(path)[1].lower() in SURFACE_MESH_SUFFIXES + TET_MESH_SUFFIXES:
         raise UserError(f"{path}: this is a mesh, not a scene; use --mesh: "
                         f"python main.py scenes/mesh_drop.py --mesh {path}")
-    for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project and scenes/_root
+    for folder in (SCENES_DIR, ROOT):  # a scene anywhere imports the project (also when not installed)
         if folder not in sys.path:
             sys.path.insert(0, folder)
     try:

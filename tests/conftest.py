@@ -22,6 +22,11 @@ os.environ[SERIAL_ENV] = "0"
 os.environ.setdefault("TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES", str(OFFLINE_CACHE_BYTES))
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "fast: the fast tier (make test-fast): hierarchy, precompute, scene "
+                                       "validation, a short run per element order")
+
+
 @pytest.fixture(scope="session", autouse=True)
 def session_cache_dir():
     """Every run of the session, main.py in a subprocess included, caches its precomputed

@@ -1,7 +1,7 @@
 """An independent static FEM reference on scikit-fem, for checking the project's P1 and P2 tets.
 
 Small-strain linear elasticity K u = f on exactly the project's mesh and node numbering, with the
-project's Voigt convention (DESIGN.md 3): order (xx, yy, zz, yz, xz, xy), engineering shear
+project's Voigt convention (docs/method.md): order (xx, yy, zz, yz, xz, xy), engineering shear
 strains. Nothing here shares code with the project (numpy, scipy and skfem only), so agreement
 with it is evidence, not a tautology.
 """

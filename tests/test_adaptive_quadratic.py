@@ -1,4 +1,4 @@
-"""Mixed levels of quadratic tets (DESIGN.md 6.2, 3.1; issue 15): hanging nodes follow the
+"""Mixed levels of quadratic tets (docs/method.md): hanging nodes follow the
 coarse element's quadratic trace, so an imposed quadratic field is reproduced exactly across
 level interfaces (differences of 1 and 2), forces on the degrees of freedom are minus the
 gradient of the constrained energy, refinement leaves the displacement field (and, in the

@@ -1,4 +1,4 @@
-"""The benchmark does not rot (issue 16): `bench/run.py --quick` runs on tiny sizes and writes
+"""The benchmark does not rot: `bench/run.py --quick` runs on tiny sizes and writes
 results.json, .md and .png; the JSON has the summary block the README and the closing notes
 quote, and the summary agrees with the runs it was drawn from. Nothing here is about speed:
 the figures of a quick run are too short to mean anything, only their shape is checked."""
@@ -40,7 +40,7 @@ def positive(value):
 def test_the_quick_bench_writes_its_tables_and_plot(quick):
     out, _ = quick
     text = (out / "results.md").read_text()
-    assert "## Equal accuracy" in text and "## Goals (issues 15 and 16)" in text
+    assert "## Equal accuracy" in text and "## Goals" in text
     assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -61,7 +61,9 @@ def test_the_summary_block_has_every_key_the_issue_names(quick):
             assert r[key] is None or isinstance(r[key], str)
         for key in ("speedup_vs_linear", "speedup_vs_best_uniform"):
             assert r[key] is None or positive(r[key])
-    assert s["goals"] and all({"goal", "measured", "met", "lower_bound", "within_noise"} <= set(g) for g in s["goals"])
+    assert s["goals"] and all({"name", "goal", "measured", "met", "lower_bound", "within_noise"} <= set(g)
+                              for g in s["goals"])
+    assert len({g["name"] for g in s["goals"]}) == len(s["goals"]), "goals are keyed by name"
 
 
 def test_every_setting_has_each_family_measured_against_a_reference(quick):
@@ -152,10 +154,10 @@ def test_equal_accuracy_and_goals_on_made_up_runs():
     assert (share["run"], share["share"]) == ("adaptive quadratic rt=0.1", 0.18)
     result = dict(summary=dict(equal_accuracy=list(rows.values()), step_overhead_ms=0.01,
                                real_time_factor={"cantilever.py": 0.5}, max_switching_share=share))
-    by_text = {g["goal"]: g for g in bench.goals(result)}
-    assert by_text["switching passes under 15 % of the time of every dynamic adaptive run (issue 15)"]["met"] is False
-    linear = by_text["small, 2 %: adaptive >= 30x cheaper than the cheapest uniform linear run"]
+    by_name = {g["name"]: g for g in bench.goals(result)}
+    assert by_name["switching_share"]["met"] is False
+    linear = by_name["small_2pct_vs_linear"]
     assert linear["lower_bound"] and linear["met"] is None, "a bound of 1.7x neither meets nor misses 30x"
-    assert by_text["step overhead at most 0.03 ms"]["met"] is True
-    assert by_text["the default cantilever at real time or faster (null renderer)"]["met"] is False
-    assert by_text["large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order"]["met"] is None
+    assert by_name["step_overhead"]["met"] is True
+    assert by_name["real_time_default_cantilever"]["met"] is False
+    assert by_name["large_5pct"]["met"] is None

@@ -1,4 +1,4 @@
-"""Bad input gets one line naming the file and the field, and exit status 2 (DESIGN.md 7).
+"""Bad input gets one line naming the file and the field, and exit status 2 (docs/scenes.md).
 
 Every bad scene is the same small valid scene with one mistake, written to a temp folder and
 run through ``main.main`` in-process (stderr captured); two of them also in a real subprocess.
@@ -18,6 +18,8 @@ import sim.body
 from hierarchy.memory import MEMORY_LIMIT_BYTES, estimate_memory
 from sim.materials import isotropic
 from sim.scene import Box, Levels, Scene, SceneError
+
+pytestmark = pytest.mark.fast   # make test-fast
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

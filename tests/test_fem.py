@@ -1,4 +1,4 @@
-"""Tests of the element mechanics (DESIGN.md 3; STYLE.md 9, 11 and 13).
+"""Tests of the element mechanics (docs/method.md).
 
 Every test states its exact expected answer in its docstring. Everything runs in
 float64 (the module's ``taichi_f64`` fixture), so the round-off unit is machine
@@ -88,7 +88,7 @@ def smallest_altitude(tree, tets):
 
 
 def stable_dt(tree, tets, C, rho, safety=0.4):
-    """DESIGN 3: dt = safety x smallest altitude / sqrt(lambda_max(C) / rho), s."""
+    """docs/method.md: dt = safety x smallest altitude / sqrt(lambda_max(C) / rho), s."""
     c = np.sqrt(max(np.linalg.eigvalsh(Ck).max() for Ck in np.reshape(C, (-1, 6, 6))) / rho)
     return safety * smallest_altitude(tree, tets) / c
 

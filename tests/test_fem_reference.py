@@ -1,6 +1,6 @@
 """Checks of the scikit-fem reference (tests/fem_reference.py) against facts independent of it:
 exact affine fields, the strain energy of the Voigt convention, rotation invariance and the
-measured cantilever table of DESIGN.md 3.1. Static solves on small meshes: a few seconds."""
+measured cantilever table of docs/method.md Static solves on small meshes: a few seconds."""
 import numpy as np
 import pytest
 
@@ -128,7 +128,7 @@ def test_rotated_problem_gives_rotated_solution(order, axis, angle):
     assert np.abs(u_rotated - u @ R.T).max() < 1e-8 * np.abs(u).max()
 
 
-# DESIGN.md 3.1, tip deflection over the converged 3D value (1.0425 x Euler-Bernoulli), 4:1:1
+# docs/method.md, tip deflection over the converged 3D value (1.0425 x Euler-Bernoulli), 4:1:1
 # box clamped at x = 0, nu = 0.3, lumped self-weight (P1: rho V / 4 per corner; P2: HRZ,
 # rho V / 36 per corner and 4 rho V / 27 per edge node), tip = mean -u_y over the tip face's nodes.
 # This reference measured: 2 cubes across the height P1 0.5253, P2 0.9872; 4 across P1 0.7944,

@@ -1,4 +1,4 @@
-"""Tests of the tetrahedral hierarchy (DESIGN.md 4; STYLE.md 10 and 13).
+"""Tests of the tetrahedral hierarchy (docs/method.md).
 
 Every test states its exact expected answer in its docstring. The tolerances
 are tied to float64 round-off (machine epsilon 2.2e-16):
@@ -26,6 +26,8 @@ from hierarchy.refine import refine_red, unique_edges
 from hierarchy.tree import (TET_FACES, barycentric, build_hierarchy, estimate_tet_count, face_keys, surface_samples,
                             validate_tet_mesh)
 from sim.surface import embedded_positions
+
+pytestmark = pytest.mark.fast   # make test-fast
 
 ROUNDOFF_REL = 1e-12
 ROUNDOFF_ABS = 1e-12
@@ -201,7 +203,7 @@ def test_box_volume_is_exact(kuhn_box):
 
 
 # ---------------------------------------------------------------------------
-# Shapes: similarity classes, dihedral angles, quality (DESIGN.md 4.1, 4.2).
+# Shapes: similarity classes, dihedral angles, quality (docs/method.md).
 
 def test_kuhn_box_keeps_one_class_and_45_degrees():
     """A Kuhn box of cubic cells: exactly 1 similarity class at each of 4 levels, dihedral
@@ -444,7 +446,7 @@ def test_no_duplicate_vertices(tree):
 
 
 # ---------------------------------------------------------------------------
-# Patch test (STYLE.md 10).
+# Patch test.
 
 def test_affine_map_gives_the_same_F_everywhere(tree):
     """Map every vertex by x = A X + b (A seeded random with det > 0, b = (0.3, -0.2, 0.5) m).
@@ -467,7 +469,7 @@ def test_affine_map_gives_the_same_F_everywhere(tree):
 
 
 # ---------------------------------------------------------------------------
-# Voxelized surfaces and the embedded surface (DESIGN.md 4.1).
+# Voxelized surfaces and the embedded surface (docs/method.md).
 
 def _voxel_volume(icosphere, pitch):
     vertices, tets, _ = voxelized_mesh(icosphere, pitch=pitch)
@@ -722,7 +724,7 @@ def test_user_tets_with_negative_orientation_are_accepted():
 
 
 # ---------------------------------------------------------------------------
-# Build speed sanity (a print, never a timed assertion: DESIGN.md 8).
+# Build speed sanity (a print, never a timed assertion: docs/performance.md).
 
 def test_build_100k_tet_kuhn_box():
     """A 4x4x2-cube Kuhn box (192 tets) refined to 4 levels has 192, 1536, 12288, 98304 tets

@@ -1,6 +1,7 @@
-"""A scene file anywhere runs (issue 19): the README's example scene, copied as written into a
-temporary folder, runs as ``python my_scene.py`` and loads through ``python main.py my_scene.py``
-from there. It needs the project installed in the virtual environment, as `make test` does."""
+"""A scene file anywhere runs: the README's example scene, copied as written into a temporary
+folder, runs as ``python my_scene.py`` and loads through ``python main.py my_scene.py`` from
+there; a shipped scene copied into a temporary folder runs as it is. They need the project
+installed in the virtual environment, as `make test` does."""
 import os
 import re
 import subprocess
@@ -31,3 +32,12 @@ def test_the_readme_scene_runs_from_any_folder(tmp_path):
     info = run([os.path.join(ROOT, "main.py"), "my_scene.py", "--info"], tmp_path)
     assert info.returncode == 0, info.stderr
     assert "scene my_scene: one line for --list" in info.stdout
+
+
+def test_a_copied_shipped_scene_runs_from_any_folder(tmp_path):
+    """scenes/cantilever.py copied alone into another folder runs one frame with the project's
+    Python: shipped scenes need nothing beside them."""
+    (tmp_path / "cantilever.py").write_text(open(os.path.join(ROOT, "scenes", "cantilever.py")).read())
+    done = run(["cantilever.py", "--headless", "--frames", "1", "--renderer", "null", "--out", "out"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "out" / "stats.csv").read_text().count("\n") == 2, "a header and one frame"

@@ -1,4 +1,4 @@
-"""Precompute (paper 4, DESIGN.md 5): coarse C and D, level selection conditions, cache.
+"""Precompute (paper 4, docs/method.md): coarse C and D, level selection conditions, cache.
 
 Exact answers used here:
 - a homogeneous body has homogeneous fine fields under the kinematic boundary condition,
@@ -25,6 +25,8 @@ from precompute.solve import BASES
 from precompute.voigt import SPD_TOL, NotSPDError, check_spd
 from sim.materials import (isotropic_stiffness, isotropic_viscosity, orthotropic_stiffness, rotate_stiffness,
                            rotation_matrix)
+
+pytestmark = pytest.mark.fast   # make test-fast
 
 SOFT = isotropic_stiffness(1e6, 0.35)
 STIFF = isotropic_stiffness(1e7, 0.25)  # E ratio 10, different Poisson ratio: no strain is trivially uniform
@@ -137,7 +139,7 @@ def test_element_gradient_and_hessian_match_finite_differences(quadratic):
     A = np.eye(3) + 0.1 * rng.normal(size=(3, 3))
     F_affine = fem.deformation_gradient(rest @ A.T, G)
     np.testing.assert_allclose(F_affine, np.broadcast_to(A, F_affine.shape), atol=1e-12)
-    if not quadratic:  # the force on vertices 1..3 is -V P Dm^-T (DESIGN.md 3)
+    if not quadratic:  # the force on vertices 1..3 is -V P Dm^-T (docs/method.md)
         Dm = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 0]],
                       axis=2)
         H = -w[:, 0, None, None] * P[:, 0] @ np.swapaxes(np.linalg.inv(Dm), 1, 2)
@@ -160,7 +162,7 @@ def cube_trees(cube_tree, cube_tree_quadratic):
 @pytest.mark.parametrize("C", MATERIALS)
 def test_homogeneous_body_gives_back_fine_C_and_D_and_an_unbounded_range(cube_trees, quadratic, C):
     """Like with like: the coarse StVK element reproduces a homogeneous fine body exactly, at
-    any strain, so no level needs refining for the material's sake (DESIGN.md 5)."""
+    any strain, so no level needs refining for the material's sake (docs/method.md)."""
     tree = cube_trees[quadratic]
     D = 0.01 * C  # stiffness-proportional damping, 10 ms
     result = precompute_levels(tree, uniform(tree, C), uniform(tree, D), cache_dir=None, log=quiet)

@@ -1,4 +1,4 @@
-"""Quadratic (10-node) tetrahedra on the hierarchy (DESIGN.md 3.1, issue 13).
+"""Quadratic (10-node) tetrahedra on the hierarchy (docs/method.md).
 
 Shape functions in numpy; the Taichi kernels on a small clamped box (f64): interpolation
 patch test, forces against the energy gradient, rigid motions, objectivity, HRZ masses,

@@ -98,10 +98,12 @@ def iou(a, b):
 @pytest.fixture(scope="module")
 def taichi_cpu():
     import taichi as ti
+
+    from sim.backend import init_taichi
     # The simulator's arch; GGUI needs only a Vulkan driver besides. offline_cache=False: with
     # the on-disk kernel cache, GGUI's images came out blank when f64 tests had run earlier in
     # the process (tests/test_precompute.py, tests/test_quadratic.py; cause not found).
-    ti.init(arch=ti.cpu, log_level=ti.WARN, offline_cache=False)
+    init_taichi("cpu", "f32", offline_cache=False)
     return ti
 
 

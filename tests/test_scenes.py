@@ -1,4 +1,4 @@
-"""Every scene in scenes/ runs headless and behaves physically (STYLE.md 12, DESIGN.md 7).
+"""Every scene in scenes/ runs headless and behaves physically (docs/scenes.md).
 
 Each scene file found by glob is loaded the way main.py loads it and stepped for a few
 frames with ``Run`` (no viewer). Every frame of every scene must have finite positions,
@@ -140,7 +140,7 @@ def test_scenes_are_found():
     names = [scene_name(p) for p in SCENE_FILES]
     for required in ("cantilever", "anisotropic_block", "anisotropic_block_rotated", "stiff_soft_block",
                      "rubber_ball"):
-        assert required in names, f"DESIGN.md 7 requires scenes/{required}.py"
+        assert required in names, f"docs/scenes.md requires scenes/{required}.py"
 
 
 def det_F(tree, x, active):

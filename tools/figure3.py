@@ -1,6 +1,6 @@
 """Paper Fig. 3: the anisotropic block (a) and the same block with its material frame rotated 90 degrees (b).
 
-    python bench/figure3.py [--frames N] [--renderer software|auto|ggui] [--out out/figure3.png]
+    python tools/figure3.py [--frames N] [--renderer software|auto|ggui] [--out out/figure3.png]
 
 Runs scenes/anisotropic_block.py and scenes/anisotropic_block_rotated.py headless for N frames
 (same block, camera and load; only the material frame differs), renders each one's last frame

@@ -1,12 +1,12 @@
 """Render the README gallery: one frame of every scene, coloured as the scene says.
 
-    python bench/gallery.py [--frames N] [--res 480x270] [--edges] [--color C] [--out FILE] [SCENE ...]
+    python tools/gallery.py [--frames N] [--res 480x270] [--edges] [--color C] [--out FILE] [SCENE ...]
 
 Writes docs/gallery/<scene>.png (among the first N frames, the one showing the most levels
 at once, then the most deformed; --out names the file of a single scene) and prints each
 scene's run time and active-tet range. The README's edge pictures:
-    python bench/gallery.py --edges scenes/cantilever.py --out docs/edges_level.png
-    python bench/gallery.py --edges --color strain scenes/cantilever.py --out docs/edges_strain.png
+    python tools/gallery.py --edges scenes/cantilever.py --out docs/edges_level.png
+    python tools/gallery.py --edges --color strain scenes/cantilever.py --out docs/edges_strain.png
 """
 import argparse
 import os

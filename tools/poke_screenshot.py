@@ -1,6 +1,6 @@
 """The README's poke picture: the interactive window pulling the cantilever's tip up with the mouse.
 
-    xvfb-run -a python bench/poke_screenshot.py [--out docs/poke.png] [--frames 40]
+    xvfb-run -a python tools/poke_screenshot.py [--out docs/poke.png] [--frames 40]
 
 It runs main.py's window (a real GGUI window on Xvfb's display) with the mouse and keys
 scripted through GGUI's input calls: 'g' turns the poke on; once the beam has settled under

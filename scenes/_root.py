@@ -1,7 +1,0 @@
-"""Lets ``python scenes/NAME.py`` import the project: puts the repository root on sys.path."""
-import os
-import sys
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
