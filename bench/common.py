@@ -1,5 +1,6 @@
 """What every benchmark script shares: the log, Taichi synchronisation, a compiled and reset
-Run, a fresh Taichi runtime per run, quartiles, timing, machine and commit information, JSON."""
+Run, a fresh Taichi runtime per run, Richardson extrapolation, quartiles, timing, machine and
+commit information, JSON."""
 import datetime
 import math
 import os
@@ -106,6 +107,13 @@ def switching_seconds(sim, blocks=5):
             return None
     per_pass = (np.median(fused) - np.median(plain)) / passes
     return sim.switch_seconds + sim.passes_in_launch * max(per_pass, 0.0)
+
+
+def richardson(q, rate=None):
+    """(extrapolation of q[-1] from its last pair of levels, the rate used) for values at halving
+    mesh sizes; rate None: observed from the last three."""
+    observed = math.log2((q[-2] - q[-3]) / (q[-1] - q[-2])) if rate is None else rate
+    return q[-1] + (q[-1] - q[-2]) / (2.0 ** observed - 1.0), observed
 
 
 def quartiles(values):

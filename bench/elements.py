@@ -5,7 +5,7 @@
 
 1. Static accuracy: the tip deflection (mean vertical displacement of the free end face's nodes)
    under self weight, uniform levels of both orders, from the independent small-strain solver
-   tests/fem_reference.py on exactly the project's mesh with the project's lumped gravity load
+   reference/fem.py on exactly the project's mesh with the project's lumped gravity load
    (tests/test_quadratic.py shows the project's own forces balance that solution to 1e-3 of the
    load). Converged value: Richardson over the quadratic levels with the observed rate.
 2. Cost per step: median wall time of run.step() in interleaved blocks after warm-up, the stable
@@ -57,7 +57,7 @@ def static_tips(order, count, cells=None):
     from sim.body import level0_mesh
     from sim.elements.shape import HRZ_MASS_FRACTIONS
     from sim.scene import fixed_mask
-    from tests.fem_reference import static_displacement
+    from reference.fem import static_displacement
     scene = scene_for(order, 0, count, cells)
     quadratic = order == "quadratic"
     vertices, tets, _, _ = level0_mesh(scene.geometry)
@@ -86,25 +86,19 @@ def static_tips(order, count, cells=None):
     return rows
 
 
-def richardson(q, rate=None):
-    """Extrapolation of q[-1] from the last pair (rate: None = observed from the last three)."""
-    observed = math.log2((q[-2] - q[-3]) / (q[-1] - q[-2])) if rate is None else rate
-    return q[-1] + (q[-1] - q[-2]) / (2.0 ** observed - 1.0), observed
-
-
 def converged(static):
     """The converged static tip: Richardson over the quadratic levels at their observed rate.
     Its spread: the extrapolations at rate 2 (the clamped edges' cap) from each pair of levels;
     the linear levels' own extrapolation is an independent but pre-asymptotic check (locking)."""
     quad = [r["tip_m"] for r in static["quadratic"]]
     lin = [r["tip_m"] for r in static["linear"]]
-    value, rate = richardson(quad)
-    pairs = {f"quadratic L{L - 1}-L{L} at rate 2": richardson(quad[:L + 1], 2.0)[0] for L in range(1, len(quad))}
+    value, rate = bench.richardson(quad)
+    pairs = {f"quadratic L{L - 1}-L{L} at rate 2": bench.richardson(quad[:L + 1], 2.0)[0] for L in range(1, len(quad))}
     out = dict(tip_m=value, quadratic_rate=rate, pairs_m=pairs,
                spread_rel={k: v / value - 1.0 for k, v in pairs.items()})
     out["max_spread_rel"] = max(abs(v) for v in out["spread_rel"].values())
     if len(lin) >= 3:
-        tip, linear_rate = richardson(lin)
+        tip, linear_rate = bench.richardson(lin)
         out["linear_check"] = dict(levels=f"L{len(lin) - 3}-L{len(lin) - 1}", tip_m=tip, rate=linear_rate,
                                    rel=tip / value - 1.0)
     return out
@@ -213,7 +207,7 @@ def write_markdown(res, path):
         f"Scene: the bench cantilever ({res['scene']['size']} m, {res['scene']['cells']} cubes at level 0, Kuhn split), "
         f"E = {res['scene']['E']:.3g} Pa, nu = 0.3, rho = 1000 kg/m^3, clamped at x = 0, self weight.", "",
         "## 1. Static tip deflection", "",
-        "Small-strain static solution (tests/fem_reference.py, scikit-fem) on exactly the project's mesh with the "
+        "Small-strain static solution (reference/fem.py, scikit-fem) on exactly the project's mesh with the "
         "project's lumped gravity load (linear: rho V / 4 per corner; quadratic: HRZ, rho V / 36 per corner, "
         "4 rho V / 27 per edge node). Tip = mean vertical displacement of the free end face's nodes of that level; "
         "the last column uses the scene's `tip` probe instead (the end face's level-0 vertices).", "",

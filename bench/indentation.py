@@ -92,8 +92,7 @@ def richardson(forces):
     uncertainty = abs(f3 - f2)
     if (f1 - f2) * (f2 - f3) <= 0:
         return dict(force=f3, rate=None, correction=0.0, uncertainty=uncertainty)
-    rate = math.log2((f1 - f2) / (f2 - f3))
-    converged = f3 + (f3 - f2) / (2 ** rate - 1)
+    converged, rate = bench.richardson(forces)
     return dict(force=converged, rate=rate, correction=converged - f3, uncertainty=uncertainty)
 
 

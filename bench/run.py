@@ -16,7 +16,7 @@ Every run starts at rest, is damped near critically for the first bending mode (
 damping 2 omega_1, beam theory) and settles under gravity over two bending periods. Its tip:
 the tip probe's mean vertical displacement over the last fifth of the window. References:
 - small settings: the converged static tip, Richardson over uniform quadratic static solutions
-  (tests/fem_reference.py, scikit-fem) at the observed rate, with the spread of the pairwise
+  (reference/fem.py, scikit-fem) at the observed rate, with the spread of the pairwise
   extrapolations at rate 2 (the clamped edges cap the rate near 2);
 - large (where the linear static answer does not hold): Richardson over its own settled
   uniform quadratic runs, levels 0-2; large_coarse_base shares it (the same beam).
@@ -45,7 +45,7 @@ if HERE not in sys.path:
     sys.path.insert(0, HERE)
 from cases import SETTINGS, base_scene, beam_theory, variant  # noqa: E402  (puts ROOT on sys.path)
 import common  # noqa: E402
-import elements  # noqa: E402  (static_tips, richardson)
+import elements  # noqa: E402  (static_tips)
 
 # setting -> (material setting of bench/cases.py, level-0 cubes along x, y, z of the same beam)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
@@ -241,9 +241,9 @@ def measure(setting, cfg, same_beam=None):
     if material == "small":
         static = [r["tip_m"] for r in static_tips("quadratic", cfg["static_levels"][setting], cells)]
         # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
-        reference, rate = elements.richardson(static, None if monotone(static) else 2.0)
+        reference, rate = common.richardson(static, None if monotone(static) else 2.0)
         out["rate_observed"] = monotone(static)
-        pairs = [elements.richardson(static[:L + 1], 2.0)[0] for L in range(1, len(static))]
+        pairs = [common.richardson(static[:L + 1], 2.0)[0] for L in range(1, len(static))]
         out.update(reference_kind="converged static tip: Richardson over uniform quadratic static solutions "
                                   f"L0-L{len(static) - 1}", static_quadratic_tips_m=static,
                    reference_spread=max(abs(p / reference - 1.0) for p in pairs))
@@ -255,9 +255,9 @@ def measure(setting, cfg, same_beam=None):
     else:
         dynamic = [rows[f"uniform quadratic L{L}"]["tip_m"] for L in range(count)]
         # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
-        reference, rate = elements.richardson(dynamic, None if monotone(dynamic) else 2.0)
+        reference, rate = common.richardson(dynamic, None if monotone(dynamic) else 2.0)
         out["rate_observed"] = monotone(dynamic)
-        pairs = [elements.richardson(dynamic[:L + 1], 2.0)[0] for L in range(1, len(dynamic))]
+        pairs = [common.richardson(dynamic[:L + 1], 2.0)[0] for L in range(1, len(dynamic))]
         out.update(reference_kind=f"Richardson over this setting's settled uniform quadratic runs L0-L{count - 1}",
                    dynamic_quadratic_tips_m=dynamic,
                    reference_spread=max(abs(p / reference - 1.0) for p in pairs))
@@ -292,7 +292,7 @@ def modal_omega(setting, levels, count_for_tree):
     from hierarchy.tree import build_hierarchy
     from sim.body import level0_mesh
     from sim.scene import fixed_mask
-    from tests.fem_reference import first_frequencies
+    from reference.fem import first_frequencies
     scene = scene_for(setting, "quadratic", "uniform", count_for_tree, 0)[0]
     vertices, tets, _, _ = level0_mesh(scene.geometry)
     tree = build_hierarchy(vertices, tets, count_for_tree, quadratic=True)
@@ -324,7 +324,7 @@ def frequency(cfg):
     setting = f["setting"]
     count = max(max(f["levels"]), max(f["modal_levels"])) + 1
     first = modal_omega(setting, f["modal_levels"], count)
-    converged, rate = elements.richardson(first if len(first) >= 3 else [first[0]] + first,
+    converged, rate = common.richardson(first if len(first) >= 3 else [first[0]] + first,
                                           None if len(first) >= 3 else 2.0)
     rows = {}
     for level in f["levels"]:

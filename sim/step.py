@@ -131,6 +131,29 @@ def _relax_after(relax, dt, x: tpl, v: tpl, f: tpl, vertex_mass: tpl, free_list:
         resolve_hanging(x, v, hanging_list, hanging_count, level_vertex_start, vertex_master, vertex_master_weight)
 
 
+@ti.func
+def _step(element: tpl, dt, row, first_slot, kick_finest, relax, x: tpl, v: tpl, tet_active: tpl, tet_strain: tpl,
+          tet_nodes: tpl, tet_level: tpl, tet_Dm_inv: tpl, tet_rest_volume: tpl, tet_constants: tpl, constants_C: tpl,
+          constants_D: tpl, constants_stiffness: tpl, vertex_rest: tpl, vertex_master: tpl, vertex_master_weight: tpl,
+          level_vertex_start: tpl, active_list: tpl, counts: tpl, needed_list: tpl, free_list: tpl, hanging_list: tpl,
+          hanging_count: tpl, vertex_node_start: tpl, vertex_nodes: tpl, vertex_mass: tpl, node_force: tpl, f: tpl,
+          external_force: tpl, parameters: tpl, reductions: tpl, tet_face_load: tpl, pressure_value: tpl,
+          collider_kind: tpl, collider_size: tpl, collider_mu: tpl, collider_path: tpl, impulse: tpl, free_axes: tpl,
+          contact_offset: tpl, sample_tet: tpl, sample_bary: tpl, sample_overhang: tpl, sample_level: tpl,
+          prescribed_vertex: tpl, prescribed_path: tpl, velocity_before: tpl):
+    """step_stages, with a static solve's bookkeeping around it when ``relax``."""
+    _relax_before(relax, v, free_list, counts, velocity_before)
+    step_stages(element, dt, row, first_slot, kick_finest, x, v, tet_active, tet_strain, tet_nodes, tet_level,
+                tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D, constants_stiffness, vertex_rest,
+                vertex_master, vertex_master_weight, level_vertex_start, active_list, counts, needed_list, free_list,
+                hanging_list, hanging_count, vertex_node_start, vertex_nodes, vertex_mass, node_force, f,
+                external_force, parameters, tet_face_load, pressure_value, collider_kind, collider_size, collider_mu,
+                collider_path, impulse, free_axes, contact_offset, sample_tet, sample_bary, sample_overhang,
+                sample_level, prescribed_vertex, prescribed_path)
+    _relax_after(relax, dt, x, v, f, vertex_mass, free_list, counts, parameters, reductions, velocity_before,
+                 hanging_list, hanging_count, level_vertex_start, vertex_master, vertex_master_weight)
+
+
 @ti.kernel
 def advance(serial: ti.template(), element: ti.template(), dt: float, count: ti.i32, path_row: ti.i32,
             substep: ti.i32, multirate: ti.i32, relax: ti.i32, pass_wait: ti.i32, interval: ti.i32,
@@ -177,31 +200,23 @@ def advance(serial: ti.template(), element: ti.template(), dt: float, count: ti.
                     taken = s
                     break
             first_slot, kick_finest = kicking_slots(multirate, at, counts, level_active_count)
-            _relax_before(relax, v, free_list, counts, velocity_before)
-            step_stages(element, dt, path_row + s, first_slot, kick_finest, x, v, tet_active, tet_strain, tet_nodes,
-                        tet_level, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D,
-                        constants_stiffness, vertex_rest, vertex_master, vertex_master_weight, level_vertex_start,
-                        active_list, counts, needed_list, free_list, hanging_list, hanging_count, vertex_node_start,
-                        vertex_nodes, vertex_mass, node_force, f, external_force, parameters, tet_face_load,
-                        pressure_value, collider_kind, collider_size, collider_mu, collider_path, impulse, free_axes,
-                        contact_offset, sample_tet, sample_bary, sample_overhang, sample_level, prescribed_vertex,
-                        prescribed_path)
-            _relax_after(relax, dt, x, v, f, vertex_mass, free_list, counts, parameters, reductions,
-                         velocity_before, hanging_list, hanging_count, level_vertex_start, vertex_master,
-                         vertex_master_weight)
+            _step(element, dt, path_row + s, first_slot, kick_finest, relax, x, v, tet_active, tet_strain, tet_nodes,
+                  tet_level, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D,
+                  constants_stiffness, vertex_rest, vertex_master, vertex_master_weight, level_vertex_start,
+                  active_list, counts, needed_list, free_list, hanging_list, hanging_count, vertex_node_start,
+                  vertex_nodes, vertex_mass, node_force, f, external_force, parameters, reductions, tet_face_load,
+                  pressure_value, collider_kind, collider_size, collider_mu, collider_path, impulse, free_axes,
+                  contact_offset, sample_tet, sample_bary, sample_overhang, sample_level, prescribed_vertex,
+                  prescribed_path, velocity_before)
             wait -= 1
     else:
         first_slot, kick_finest = kicking_slots(multirate, substep % cycle, counts, level_active_count)
-        _relax_before(relax, v, free_list, counts, velocity_before)
-        step_stages(element, dt, path_row, first_slot, kick_finest, x, v, tet_active, tet_strain, tet_nodes,
-                    tet_level, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D,
-                    constants_stiffness, vertex_rest, vertex_master, vertex_master_weight, level_vertex_start,
-                    active_list, counts, needed_list, free_list, hanging_list, hanging_count, vertex_node_start,
-                    vertex_nodes, vertex_mass, node_force, f, external_force, parameters, tet_face_load,
-                    pressure_value, collider_kind, collider_size, collider_mu, collider_path, impulse, free_axes,
-                    contact_offset, sample_tet, sample_bary, sample_overhang, sample_level, prescribed_vertex,
-                    prescribed_path)
-        _relax_after(relax, dt, x, v, f, vertex_mass, free_list, counts, parameters, reductions, velocity_before,
-                     hanging_list, hanging_count, level_vertex_start, vertex_master, vertex_master_weight)
+        _step(element, dt, path_row, first_slot, kick_finest, relax, x, v, tet_active, tet_strain, tet_nodes,
+              tet_level, tet_Dm_inv, tet_rest_volume, tet_constants, constants_C, constants_D, constants_stiffness,
+              vertex_rest, vertex_master, vertex_master_weight, level_vertex_start, active_list, counts, needed_list,
+              free_list, hanging_list, hanging_count, vertex_node_start, vertex_nodes, vertex_mass, node_force, f,
+              external_force, parameters, reductions, tet_face_load, pressure_value, collider_kind, collider_size,
+              collider_mu, collider_path, impulse, free_axes, contact_offset, sample_tet, sample_bary,
+              sample_overhang, sample_level, prescribed_vertex, prescribed_path, velocity_before)
         wait -= 1
     return ti.Vector([taken, refined, coarsened, ran, wait])

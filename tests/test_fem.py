@@ -727,17 +727,23 @@ def test_inversion_recovery_conserves_momentum(random_tets, group):
 # ---------------------------------------------------------------------------
 # 8. The inversion-safe stress, point by point
 
+@ti.func
+def _load_F_C(F: ti.template(), C: ti.template(), n):
+    """Point n's F (3x3) and C (6x6) from (P, 3, 3) and (P, 6, 6) float arrays."""
+    Fn = ti.Matrix.zero(float, 3, 3)
+    Cn = ti.Matrix.zero(float, 6, 6)
+    for i, j in ti.static(ti.ndrange(3, 3)):
+        Fn[i, j] = F[n, i, j]
+    for i, j in ti.static(ti.ndrange(6, 6)):
+        Cn[i, j] = C[n, i, j]
+    return Fn, Cn
+
+
 @ti.kernel
 def _stable_pk1_kernel(F: ti.types.ndarray(), C: ti.types.ndarray(), stiffness: ti.types.ndarray(),
                        P: ti.types.ndarray()):
     for n in range(F.shape[0]):
-        Fn = ti.Matrix.zero(float, 3, 3)
-        Cn = ti.Matrix.zero(float, 6, 6)
-        for i, j in ti.static(ti.ndrange(3, 3)):
-            Fn[i, j] = F[n, i, j]
-        for i in ti.static(range(6)):
-            for j in ti.static(range(6)):
-                Cn[i, j] = C[n, i, j]
+        Fn, Cn = _load_F_C(F, C, n)
         Pn = stable_pk1(Fn, Cn, stiffness[n])
         for i, j in ti.static(ti.ndrange(3, 3)):
             P[n, i, j] = Pn[i, j]
@@ -893,13 +899,7 @@ def _stress_twins(F: ti.types.ndarray(), C: ti.types.ndarray(), stiffness: ti.ty
                   P_real: ti.types.ndarray(), P_inline: ti.types.ndarray(), U_real: ti.types.ndarray(),
                   U_inline: ti.types.ndarray()):
     for n in range(F.shape[0]):
-        Fn = ti.Matrix.zero(float, 3, 3)
-        Cn = ti.Matrix.zero(float, 6, 6)
-        for i, j in ti.static(ti.ndrange(3, 3)):
-            Fn[i, j] = F[n, i, j]
-        for i in ti.static(range(6)):
-            for j in ti.static(range(6)):
-                Cn[i, j] = C[n, i, j]
+        Fn, Cn = _load_F_C(F, C, n)
         Pr = ti.static(stable_pk1.variant(True))(Fn, Cn, stiffness[n])
         Pi = ti.static(stable_pk1.variant(False))(Fn, Cn, stiffness[n])
         Ur, sr, Vr = ti.static(jacobi_svd.variant(True))(Fn)

@@ -1,4 +1,4 @@
-"""Checks of the scikit-fem reference (tests/fem_reference.py) against facts independent of it:
+"""Checks of the scikit-fem reference (reference/fem.py) against facts independent of it:
 exact affine fields, the strain energy of the Voigt convention, rotation invariance and the
 measured cantilever table of docs/method.md Static solves on small meshes: a few seconds."""
 import numpy as np
@@ -7,7 +7,7 @@ import pytest
 from hierarchy.mesh import box_mesh
 from hierarchy.tree import build_hierarchy
 from sim.materials import isotropic_stiffness, rotate_stiffness, rotation_matrix
-from tests.fem_reference import EDGES, first_frequencies, nodal_forces, static_displacement
+from reference.fem import EDGES, first_frequencies, nodal_forces, static_displacement
 
 RNG_SEED = 7
 
@@ -186,7 +186,7 @@ def test_iterative_solve_of_large_systems_agrees_with_the_direct_one(monkeypatch
     """Above DIRECT_MAX_UNKNOWNS the reference solves by Jacobi-preconditioned conjugate gradients
     (the bench's finest static levels): forced onto that path, a P2 cantilever's solution agrees
     with the direct solve's to 1e-8 of its largest displacement."""
-    import tests.fem_reference as reference
+    import reference.fem as reference
     X, tets, edge_nodes = p2_box((8, 2, 2), (0.4, 0.1, 0.1))
     fixed = X[:, 0] <= 1e-9
     load = np.zeros_like(X)

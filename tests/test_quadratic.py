@@ -17,7 +17,7 @@ from sim.materials import isotropic_stiffness, orthotropic_stiffness, rotate_sti
 from sim.model import Constants
 from sim.simulator import Simulator
 from sim.timestep import stable_dt_per_level
-from tests.fem_reference import static_displacement
+from reference.fem import static_displacement
 
 E, NU, RHO = 1.0e6, 0.3, 1000.0
 CELLS, SIZE = (4, 1, 1), (1.0, 0.25, 0.25)
