@@ -8,9 +8,10 @@ process on the cache it left (warm). A kernel's first call is split into Taichi 
 IR from Python (materialize) and the rest (compiling, or loading from the cache, and running).
 Kernels do not depend on the mesh, so a small box exercises every one of them: the features
 (colliders, surface samples, loads, moved vertices, pressure) are run-time data. Then: the
-set-up of the default cantilever from ``main.py``'s start to its first step, cold and warm;
-a second mesh size in the same process and in another (nothing may compile); and the launch
-cost of a kernel with 40 ndarray arguments called through Taichi and through sim.launch.
+set-up of the default cantilever from ``main.py``'s start to its first step and to the end of
+its first frame, cold and warm; and the launch cost of a kernel with 40 ndarray arguments
+called through Taichi and through sim.launch. (That another mesh compiles nothing, in the
+same process or in another, is tests/test_compile_once.py's.)
 Writes bench/compile_times.json and prints a table.
 """
 import argparse
@@ -108,10 +109,14 @@ sys.path.insert(0, {root!r})
 import sim.runner as runner
 original = runner.Run.advance_frame
 def advance_frame(self):
-    if not getattr(runner, "_first_step_reported", False):
+    first = not getattr(runner, "_first_step_reported", False)
+    if first:
         runner._first_step_reported = True
         print("FIRST_STEP", time.time(), flush=True)
-    return original(self)
+    result = original(self)
+    if first:
+        print("FIRST_FRAME", time.time(), flush=True)
+    return result
 runner.Run.advance_frame = advance_frame
 import main
 sys.exit(main.main(sys.argv[1:]))
@@ -120,15 +125,17 @@ sys.exit(main.main(sys.argv[1:]))
 
 def first_step_seconds(cache, extra=()):
     """Seconds from launching ``main.py`` (the default cantilever, headless, null renderer, one
-    frame) to its first step, with Taichi's cache in ``cache``; and whether it printed the
-    compile line."""
+    frame) to its first step (the set-up) and to the end of its first frame (the kernels a
+    frame needs compiled or loaded, and its steps run), with Taichi's cache in ``cache``; and
+    whether it printed the compile line."""
     env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache)
     began = time.time()
     out = subprocess.run([PYTHON, "-c", FIRST_STEP_SCRIPT.format(root=ROOT), "scenes/cantilever.py", "--headless",
                           "--frames", "1", "--renderer", "null", "--out", os.path.join(cache, "out"), *extra],
                          env=env, capture_output=True, text=True, check=True, cwd=ROOT)
-    stamp = next(float(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("FIRST_STEP"))
-    return stamp - began, "compiling kernels" in out.stdout
+    def stamp(tag):
+        return next(float(line.split()[1]) for line in out.stdout.splitlines() if line.startswith(tag))
+    return stamp("FIRST_STEP") - began, stamp("FIRST_FRAME") - began, "compiling kernels" in out.stdout
 
 
 def launch_overhead(arrays=40, calls=2000):
@@ -182,18 +189,22 @@ def main():
     cold, cold_wall = run_child(args, cache)
     warm, warm_wall = run_child(args, cache)
     demo_cache = tempfile.mkdtemp(prefix="compile-times-demo-")
-    demo_cold, printed_cold = first_step_seconds(demo_cache)
-    demo_warm, printed_warm = first_step_seconds(demo_cache)
+    demo_cold, frame_cold, printed_cold = first_step_seconds(demo_cache)
+    demo_warm, frame_warm, printed_warm = first_step_seconds(demo_cache)
     plain, fast = launch_overhead()
     warm_by_name = {name: (m, t) for name, m, t in warm}
     rows = sorted(((t, m, name) for name, m, t in cold), reverse=True)
+    import common   # bench/common.py, beside this script
     result = dict(configuration=dict(element=args.element, precision=args.precision, arch=args.arch),
+                  machine=common.machine_info(dict(arch=args.arch)),
+                  git=common.git_commit(own_files=("bench/compile_times.",)),
                   kernels=[dict(kernel=name, cold_first_call_s=t, cold_materialize_s=m,
                                 warm_first_call_s=warm_by_name.get(name, (0, 0))[1],
                                 warm_materialize_s=warm_by_name.get(name, (0, 0))[0]) for t, m, name in rows],
                   cold_total_s=sum(t for t, _, _ in rows), warm_total_s=sum(t for _, _, t in warm),
                   cold_process_s=cold_wall, warm_process_s=warm_wall,
                   demo_first_step_cold_s=demo_cold, demo_first_step_warm_s=demo_warm,
+                  demo_first_frame_cold_s=frame_cold, demo_first_frame_warm_s=frame_warm,
                   demo_compile_line_cold=printed_cold, demo_compile_line_warm=printed_warm,
                   launch_us_plain_40_arrays=plain, launch_us_bound_40_arrays=fast)
     with open(args.out, "w") as handle:
@@ -206,6 +217,7 @@ def main():
               f"{row['warm_first_call_s']:8.2f}")
     print(f"main.py to the cantilever's first step: cold {demo_cold:.1f} s (compile line: {printed_cold}), "
           f"warm {demo_warm:.1f} s (compile line: {printed_warm})")
+    print(f"main.py to the end of the cantilever's first frame: cold {frame_cold:.1f} s, warm {frame_warm:.1f} s")
     print(f"a launch with 40 ndarrays: {plain:.0f} us through Taichi, {fast:.0f} us bound (sim.launch)")
 
 

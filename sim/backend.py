@@ -13,7 +13,8 @@ count) whatever the mesh (docs/performance.md, "Compiling"):
   (bench/step_ab.py compares step times with another commit).
 - ``shared_func``: the per-element physics is compiled once per program as a Taichi real
   function on the LLVM backends (cpu, cuda), where every kernel that calls it shares it,
-  instead of once inside each kernel; on the other backends it is inlined.
+  instead of once inside each kernel; on the other backends it is inlined. A kernel (or a
+  real function) calls at most one of them directly; ``inline_func`` is for the rest.
 """
 import os
 import sys
@@ -22,6 +23,7 @@ import weakref
 
 import taichi as ti
 from taichi.lang import impl
+
 
 # Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently
 # used quarter (its default, 100 MB, is less than the tests and the benchmark use together).
@@ -78,13 +80,20 @@ class shared_func:
     (``ti.i32``, ``float``, ``ti.types.ndarray()``, or a SHARED_TYPES name such as "mat3")
     and its return type.
 
-    Taichi 1.7 has two faults this works around:
+    Taichi 1.7 has three faults this works around:
     - a real function lives in the program that compiled it, and ``ti.init`` does not forget
       it (the next program would call freed code), so one is made per program;
     - inside a real function, the control flow (if, runtime for, while) of a ``ti.func`` it
       inlines is compiled wrongly (taichi-dev/taichi#8514), so the ``ti.func``s a shared
       function calls must be straight-line code; its own body may branch and loop.
-      tests/test_fem.py checks shared functions against their inlined twins.
+      tests/test_fem.py checks shared functions against their inlined twins;
+    - a kernel's offline-cache key appends the real functions it calls in the order of their
+      addresses in memory (a ``std::map<Function *, ...>`` in gen_offline_cache_key.cpp), which
+      changes from process to process: a kernel that called two of them directly missed the
+      cache in about half the launches and compiled again (5-6 s for the serial step). So a
+      kernel or a shared function calls at most one shared function directly (the chain
+      forces -> stable_pk1 -> jacobi_svd is fine); what else it needs is an ``inline_func``.
+      ``direct_real_calls`` records the calls, for tests/test_compile_once.py to check.
     """
 
     _is_taichi_function = True   # Taichi's AST transformer calls it as one of its own functions
@@ -105,16 +114,50 @@ class shared_func:
                                 else ti.func(_untyped(self.body)))
         return self._made[real]
 
+    def is_real(self):
+        return real_functions_supported() and not os.environ.get(INLINE_ENV)
+
     def resolve(self):
         """What a kernel calls in the running program: the real function where the backend has them."""
-        return self.variant(real_functions_supported() and not os.environ.get(INLINE_ENV))
+        return self.variant(self.is_real())
 
     @property
     def func(self):   # what Taichi's AST transformer reads after a call (has_print)
         return self.resolve().func
 
     def __call__(self, *args):
+        if self.is_real():
+            _record_direct_call(self.__name__)
         return self.resolve()(*args)
+
+
+_direct_calls = {"program": None, "calls": {}}
+
+
+def _record_direct_call(name):
+    """Notes that the callable Taichi is building (a kernel or a real function) calls ``name``."""
+    runtime = impl.get_runtime()
+    if _direct_calls["program"] is None or _direct_calls["program"]() is not runtime:
+        _direct_calls.update(program=weakref.ref(runtime), calls={})
+    caller = runtime.compiling_callable
+    kernel = runtime.current_kernel
+    label = f"{kernel.func.__name__ if kernel is not None else '?'}: {type(caller).__name__} {id(caller):x}"
+    _direct_calls["calls"].setdefault(label, set()).add(name)
+
+
+def direct_real_calls():
+    """{caller: the shared functions it calls as real functions} for the running program: a
+    caller is a kernel or a real function Taichi built, labelled with the kernel it was built for."""
+    runtime = impl.get_runtime()
+    if _direct_calls["program"] is None or _direct_calls["program"]() is not runtime:
+        return {}
+    return {label: sorted(names) for label, names in _direct_calls["calls"].items()}
+
+
+def inline_func(body):
+    """``body`` (annotated as for ``shared_func``) as a plain ``ti.func``, inlined into every
+    kernel that calls it: for what a kernel needs beside the one shared function it may call."""
+    return ti.func(_untyped(body))
 
 
 def lighten_kernel_debug_info():

@@ -15,7 +15,7 @@ import taichi as ti
 
 from sim.active_set import constrained_value, rebuild_stages, resolve_hanging
 from sim.arrays import fill, zeros
-from sim.backend import shared_func
+from sim.backend import inline_func
 from sim.scene import Levels
 from sim.schedule import full_pass
 from sim.slots import Count, Parameter, Sum
@@ -106,15 +106,16 @@ class LevelSwitcher:
 
 # ------------------------------------------------------------ indicators
 def per_element(factory):
-    """``factory(element) -> body`` made into one shared function per element class, on first
-    use: the heavy parts of a pass, compiled once for the mark kernel and the serial steps.
-    Call it in a kernel as ``ti.static(function(element))(...)``."""
+    """``factory(element) -> body`` made into one ``ti.func`` per element class, on first use.
+    Inlined, not shared: the serial step kernel already calls the element's forces as its
+    one shared function (sim.backend.shared_func says why one). Call it in a kernel as
+    ``ti.static(function(element))(...)``."""
     made = {}
 
     def function_for(element):
         if element not in made:
-            made[element] = shared_func(factory(element))
-        return made[element].resolve()
+            made[element] = inline_func(factory(element))
+        return made[element]
     return function_for
 
 

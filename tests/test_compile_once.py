@@ -3,6 +3,7 @@
 - In this process: bodies of two mesh sizes, two level counts, one and three materials, with
   and without a collider and a point load are built and stepped; from the second body on no
   kernel is materialized again (Taichi's tables of compiled kernel instances do not grow).
+  No kernel and no real function calls more than one real function directly.
 - Across processes, with a temporary offline cache: main.py runs the cantilever, then the same
   scene with other cells; the second run adds no file to the cache, and prints no compile line.
 """
@@ -13,7 +14,7 @@ import sys
 import numpy as np
 from taichi.lang import impl
 
-from sim.backend import init_taichi
+from sim.backend import direct_real_calls, init_taichi
 from sim.colliders import PointLoad, SphereCollider
 from sim.materials import isotropic
 from sim.runner import Run
@@ -66,6 +67,11 @@ def test_a_second_body_compiles_nothing_in_the_same_process(tmp_path):
     first.sim.warm_up()
     after_first = compiled_instances()
     assert after_first > 0
+    # a kernel's cache key lists its real functions in address order (sim.backend.shared_func)
+    calls = direct_real_calls()
+    assert calls, "the element forces are a real function on the CPU"
+    several = {caller: names for caller, names in calls.items() if len(names) > 1}
+    assert not several, f"callers of more than one real function, whose cache keys vary from run to run: {several}"
     for cells, levels, materials, collider, load in (((6, 2, 1), 2, 1, False, False), ((4, 1, 1), 3, 1, False, False),
                                                      ((3, 1, 1), 2, 3, False, False), ((5, 1, 1), 2, 1, True, False),
                                                      ((5, 1, 2), 2, 1, False, True)):

@@ -12,7 +12,7 @@ import taichi as ti
 
 from hierarchy.tree import TET_FACES
 from sim.active_set import constrained_value
-from sim.backend import shared_func
+from sim.backend import inline_func, shared_func
 from sim.elements.shape import (CORNER_MASS_FRACTION, EDGE_MASS_FRACTION, QUADRATURE_A, QUADRATURE_B,
                                 QUADRATURE_WEIGHT)
 from sim.elements.stress import green_strain, stable_pk1, strain_voigt, viscous_pk2
@@ -177,9 +177,10 @@ class QuadraticTet:
     strain_count = 5      # columns of tet_strain
     face_load_nodes = FACE_EDGE_NODES
     forces = shared_func(_forces)
-    mean_strain = shared_func(_mean_strain)
     energy = shared_func(_energy)
-    children_agree = shared_func(_children_agree)
+    # inlined: the switching passes call both, beside the forces in the serial step kernel
+    mean_strain = inline_func(_mean_strain)
+    children_agree = inline_func(_children_agree)
 
     @staticmethod
     @ti.func
