@@ -3,9 +3,33 @@
 Every per-body array of the run time is an ndarray, so kernels compiled for one body serve
 every other (sim.launch). Element types are vectors and matrices of the scalar kind.
 """
+import gc
+import weakref
+
 import numpy as np
 import taichi as ti
 from taichi.lang import impl
+
+_made = weakref.WeakSet()   # the ndarrays made here that are still alive
+
+
+def forget_arrays():
+    """Detaches from Taichi every ndarray made here, before ``ti.init`` replaces the program.
+
+    Taichi 1.7 frees a garbage-collected ndarray through whichever program is current, by the
+    address of its C++ object: one that outlived the program it was made in (a test's module
+    fixture, a cycle the collector had not reached) would later free a live array of the next
+    program that got the same address, which then reads garbage or crashes. Garbage goes now,
+    through its own program; what is still referenced loses its C++ object (using it raises)."""
+    gc.collect()
+    for array in list(_made):
+        array.arr = None   # Ndarray.__del__ then hands Taichi a null pointer, which it ignores
+    _made.clear()
+
+
+def _keep(array):
+    _made.add(array)
+    return array
 
 
 def real_type():
@@ -30,7 +54,7 @@ def element_type(scalar, element=()):
 def zeros(shape, kind="real", element=()):
     """A zero-filled ndarray of ``shape`` elements; kind "real" (the float type) or "int" (i32)."""
     shape = (shape,) if np.isscalar(shape) else tuple(int(n) for n in shape)
-    array = ti.ndarray(element_type(real_type() if kind == "real" else ti.i32, tuple(element)), shape)
+    array = _keep(ti.ndarray(element_type(real_type() if kind == "real" else ti.i32, tuple(element)), shape))
     # from numpy, not fill: Taichi's fill of a matrix element warns about large matrices
     array.from_numpy(np.zeros(shape + tuple(element), real_dtype() if kind == "real" else np.int32))
     return array
@@ -47,7 +71,7 @@ def upload(values, kind="real", element_dims=0):
     shape = values.shape[:split]
     if 0 in shape:
         return zeros(tuple(max(n, 1) for n in shape), kind, values.shape[split:])
-    array = ti.ndarray(element_type(real_type() if kind == "real" else ti.i32, values.shape[split:]), shape)
+    array = _keep(ti.ndarray(element_type(real_type() if kind == "real" else ti.i32, values.shape[split:]), shape))
     array.from_numpy(values)
     return array
 

@@ -24,6 +24,7 @@ import weakref
 import taichi as ti
 from taichi.lang import impl
 
+from sim.arrays import forget_arrays
 
 # Bytes of compiled kernels Taichi's offline cache keeps before it drops the least recently
 # used quarter (its default, 100 MB, is less than the tests and the benchmark use together).
@@ -215,6 +216,7 @@ def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None
     if deterministic and arch != "cpu":
         note("--deterministic runs on one cpu thread")
         arch = "cpu"
+    forget_arrays()   # the last program's arrays must not outlive it (sim.arrays says why)
     try:
         ti.init(arch=backends[arch], **options)
         if arch != "cpu" and impl.current_cfg().arch == ti.cpu:

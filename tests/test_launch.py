@@ -53,3 +53,26 @@ def test_a_launch_names_what_it_takes():
 
     with pytest.raises(LaunchError, match="no array or template value named"):
         Launch(resolve_hanging_kernel, dict(x=zeros(4, element=(3,))))
+
+
+def test_arrays_of_an_earlier_program_cannot_touch_the_next():
+    """init_taichi detaches the arrays of the program it replaces (sim.arrays.forget_arrays):
+    using one afterwards raises, and collecting it leaves the new program's arrays intact
+    (Taichi 1.7 would free them by address through the new program)."""
+    import gc
+
+    from sim.arrays import zeros
+    from sim.backend import init_taichi
+    init_taichi("cpu", "f32")
+    earlier = [zeros(64 + i, element=(3,)) for i in range(50)]
+    init_taichi("cpu", "f32")
+    later = [zeros(64 + i, element=(3,)) for i in range(50)]
+    for i, array in enumerate(later):
+        array.from_numpy(np.full((64 + i, 3), i, np.float32))
+    with pytest.raises(AttributeError):
+        earlier[0].to_numpy()
+    del earlier
+    gc.collect()
+    for i, array in enumerate(later):
+        assert array.to_numpy().shape == (64 + i, 3)
+        assert (array.to_numpy() == i).all()
