@@ -36,9 +36,11 @@ from sim.slots import Count, Parameter, Sum
 from sim.state import State
 from sim.switching import NO_SWITCH, LevelSwitcher, Switch, SwitchResult
 
-# Active tets up to which a CPU run takes its steps serially, several per launch: below it a
-# launch and the thread pool's hand-offs cost more than the second thread gains (bench/run.py:
-# step_overhead). $ADAPTIVE_FEM_SERIAL_MAX overrides it; 0: one parallel launch a step always.
+# Element evaluations per finest step (averaged over a cycle) up to which a CPU run takes its
+# steps serially, several per launch: below it a launch and the thread pool's hand-offs cost
+# more than the second thread gains (bench/run.py: step_overhead). With one level, or global
+# stepping, that is the active tets; multi-rate, the coarser levels kick every 2nd, 4th, ...
+# step. $ADAPTIVE_FEM_SERIAL_MAX overrides it; 0: one parallel launch a step always.
 SERIAL_MAX_ACTIVE = 600
 SERIAL_ENV = "ADAPTIVE_FEM_SERIAL_MAX"
 NEVER = 2 ** 30   # a first_pass no launch reaches
@@ -408,7 +410,8 @@ class Simulator:
         self.substep = (start + count) % cycle
 
     def _serial(self):
-        return 0 < self.active_count <= self.serial_max_active
+        per_step = sum(self._kick_evaluations) / len(self._kick_evaluations)
+        return self.active_count > 0 and per_step <= self.serial_max_active
 
     # ------------------------------------------------------------ statics
     def solve_static(self, tol, max_steps, stall_steps=STALL_STEPS, check_every=16):
