@@ -2,6 +2,7 @@
 Run, a fresh Taichi runtime per run, Richardson extrapolation, quartiles, timing, machine and
 commit information, JSON."""
 import datetime
+import json
 import math
 import os
 import platform
@@ -157,6 +158,23 @@ def git_commit(own_files=()):
     changed = [line[3:] for line in git("status", "--porcelain").splitlines()
                if not any(line[3:].startswith(p) for p in own_files)]
     return dict(commit=git("rev-parse", "HEAD").strip(), changed_files=changed)
+
+
+def cheapest_within(runs, target, error, cost):
+    """The run of ``runs`` of least ``cost(run)`` whose ``|error(run)|`` is within ``target``, or None:
+    the equal-accuracy selection of every benchmark."""
+    reaching = [run for run in runs if abs(error(run)) <= target]
+    return min(reaching, key=cost) if reaching else None
+
+
+def write_results(out_dir, name, results, write_markdown, plot):
+    """``results`` as ``out_dir/name.json``, with its ``name.md`` and ``name.png``."""
+    results = to_jsonable(results)
+    with open(os.path.join(out_dir, f"{name}.json"), "w") as handle:
+        json.dump(results, handle, indent=1)
+    write_markdown(results, os.path.join(out_dir, f"{name}.md"))
+    plot(results, os.path.join(out_dir, f"{name}.png"))
+    return results
 
 
 def to_jsonable(value):

@@ -1,4 +1,4 @@
-"""Linear against quadratic tetrahedra on the stiff cantilever, side by side (issue 13, docs/method.md).
+"""Linear against quadratic tetrahedra on the stiff cantilever, side by side (docs/method.md).
 
     .venv/bin/python bench/elements.py           full run (about 5 min on 2 CPU cores), writes bench/elements.*
     .venv/bin/python bench/elements.py --quick   fewer levels and steps, writes to a temporary folder
@@ -16,7 +16,6 @@ Outputs: elements.json (all numbers), elements.md (tables), elements.png.
 """
 import argparse
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -174,8 +173,8 @@ def equal_accuracy(static, cost, reference, beyond=3):
     for target in TARGETS:
         row = dict(target=target)
         for order in ORDERS:
-            ok = [p for p in points[order] if p["error"] <= target]
-            row[order] = min(ok, key=lambda p: p["wall_per_sim_s"]) if ok else None
+            row[order] = bench.cheapest_within(points[order], target, error=lambda p: p["error"],
+                                               cost=lambda p: p["wall_per_sim_s"])
         if row["linear"] and row["quadratic"]:
             row["ratio_linear_over_quadratic"] = row["linear"]["wall_per_sim_s"] / row["quadratic"]["wall_per_sim_s"]
         rows.append(row)
@@ -315,11 +314,7 @@ def main(argv=None):
     res["accuracy_points"], res["equal_accuracy"] = equal_accuracy(res["static"], res["cost"], ref["tip_m"])
     res["machine"]["load_average_end"] = list(os.getloadavg())
     res["wall_s"] = time.perf_counter() - bench.T0
-    res = bench.to_jsonable(res)
-    with open(os.path.join(out, "elements.json"), "w") as handle:
-        json.dump(res, handle, indent=1)
-    write_markdown(res, os.path.join(out, "elements.md"))
-    plot(res, os.path.join(out, "elements.png"))
+    res = bench.write_results(out, "elements", res, write_markdown, plot)
     log(f"done in {res['wall_s']:.0f} s: {out}/elements.json, elements.md, elements.png")
     return 0
 

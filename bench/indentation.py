@@ -1,4 +1,4 @@
-"""Indentation: the force on a pressed sphere against what it costs, uniform and adaptive (issue 17).
+"""Indentation: the force on a pressed sphere against what it costs, uniform and adaptive.
 
     .venv/bin/python bench/indentation.py           full run (about 13 min on 2 CPU cores), writes bench/indentation.*
     .venv/bin/python bench/indentation.py --quick   levels 0-1 and a short press, writes to a temporary folder
@@ -24,7 +24,6 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -105,8 +104,9 @@ def equal_accuracy(rows, reference):
     for target in TARGETS:
         entry = dict(target_error=target)
         for kind, select in kinds.items():
-            good = [r for r in rows if select(r) and abs(r["force"] / reference - 1) <= target]
-            entry[kind] = min(good, key=lambda r: r["wall_per_simulated_s"])["run"] if good else None
+            best = bench.cheapest_within([r for r in rows if select(r)], target, error=lambda r: r["force"] / reference - 1,
+                                         cost=lambda r: r["wall_per_simulated_s"])
+            entry[kind] = best["run"] if best else None
         cost = {r["run"]: r["wall_per_simulated_s"] for r in rows}
         uniform = [entry[k] for k in ("uniform linear", "uniform quadratic") if entry[k]]
         best_uniform = min(uniform, key=cost.get) if uniform else None
@@ -219,17 +219,14 @@ def main(argv=None):
     for count in cfg["adaptive_counts"]:
         rows.append(press(*quarter_scene("quadratic", "adaptive", count), cfg["hold_window"]))
     quadratic = [r["force"] for r in rows if r["mode"] == "uniform" and r["element"] == "quadratic"]
-    reference = richardson(quadratic) if len(quadratic) >= 3 else dict(force=quadratic[-1], rate=None, correction=0.0)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    results = dict(machine=bench.machine_info(backend), config=cfg, commit=commit, command=" ".join(sys.argv),
+    reference = (richardson(quadratic) if len(quadratic) >= 3 else   # --quick: two levels
+                 dict(force=quadratic[-1], rate=None, correction=0.0, uncertainty=abs(quadratic[-1] - quadratic[0])))
+    results = dict(machine=bench.machine_info(backend), config=cfg,
+                   git=bench.git_commit(own_files=("bench/indentation.",)), command=" ".join(sys.argv),
                    reference=reference, reference_levels=list(range(max(0, cfg["levels"] - 3), cfg["levels"])),
                    runs=rows, equal_accuracy=equal_accuracy(rows, reference["force"]),
                    wall_s=time.perf_counter() - start)
-    results = bench.to_jsonable(results)
-    with open(os.path.join(out_dir, "indentation.json"), "w") as handle:
-        json.dump(results, handle, indent=1)
-    write_markdown(results, os.path.join(out_dir, "indentation.md"))
-    plot(results, os.path.join(out_dir, "indentation.png"))
+    results = bench.write_results(out_dir, "indentation", results, write_markdown, plot)
     log(f"done in {results['wall_s']:.0f} s: {out_dir}/indentation.json, .md and .png")
     return 0
 

@@ -478,9 +478,9 @@ def worst_case(cfg):
 # ---------------------------------------------------------------- the summary
 def cheapest(rows, fam, target):
     """The cheapest run of family ``fam`` within ``target`` tip error, or None."""
-    ok = [(r["wall_per_simulated_s"], name) for name, r in rows.items()
-          if family(name) == fam and abs(r["tip_error"]) <= target]
-    return min(ok)[1] if ok else None
+    return common.cheapest_within([name for name in rows if family(name) == fam], target,
+                                  error=lambda name: rows[name]["tip_error"],
+                                  cost=lambda name: rows[name]["wall_per_simulated_s"])
 
 
 def equal_accuracy(settings):

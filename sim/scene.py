@@ -18,6 +18,7 @@ from sim.colliders import (COLLIDER_CLASSES, GROUND_NAME, LOAD_CLASSES, BoxColli
                            PointLoad, SphereCollider, SurfacePressure)
 from sim.errors import SceneError  # noqa: F401  (raised here, and imported from here by callers)
 from sim.materials import Material
+from sim.tolerances import SwitchingTolerances
 
 
 def _require(condition, field_name, message):
@@ -234,7 +235,7 @@ TIME_STEPPING = ("multirate", "global")
 
 
 @dataclass(frozen=True)
-class Levels:
+class Levels(SwitchingTolerances):
     """The hierarchy and the level switching (paper sections 4 and 5).
 
     count: number of element levels in the hierarchy (level 0 is the scene's mesh);
@@ -277,14 +278,10 @@ class Levels:
     start_level: int = 0
     max_level: int | None = None
     linear_tol: float = 0.05
-    coarsen_tol: float = 0.25
-    hysteresis: float = 0.7
-    recovery_tol: float | None = 0.2
-    recovery_floor: float = 1e-3
     precompute_samples: int = 24
     switch_interval: int = 8
-    recovery_every: int = 2
     time_stepping: str = "multirate"
+    # and SwitchingTolerances' coarsen_tol, hysteresis, recovery_tol, recovery_floor, recovery_every
 
     def __post_init__(self):
         _require(lambda: int(self.count) == self.count and 1 <= self.count <= 8, "Levels.count",

@@ -16,11 +16,9 @@ import taichi as ti
 from sim.active_set import constrained_value, rebuild_stages, resolve_hanging
 from sim.arrays import fill, zeros
 from sim.backend import inline_func
-from sim.scene import Levels
 from sim.schedule import full_pass
 from sim.slots import Count, Parameter, Sum
-
-_DEFAULTS = Levels()   # the one home of the defaults
+from sim.tolerances import SwitchingTolerances
 
 nd = ti.types.ndarray()
 tpl = ti.template()
@@ -33,22 +31,16 @@ class Switch(IntEnum):
     COARSEN = 2    # set on a parent: its 8 active children hand over to it
 
 
-@dataclass(frozen=True)
-class SwitchingOptions:
-    """Run-time level switching; meanings and defaults are those of sim.scene.Levels.
-    max_level: the finest level switching may reach."""
+@dataclass(frozen=True, kw_only=True)
+class SwitchingOptions(SwitchingTolerances):
+    """Run-time level switching: the tolerances of sim.scene.Levels (which documents them) and
+    max_level, the finest level switching may reach."""
     max_level: int
-    hysteresis: float = _DEFAULTS.hysteresis
-    coarsen_tol: float = _DEFAULTS.coarsen_tol
-    recovery_tol: float | None = _DEFAULTS.recovery_tol
-    recovery_floor: float = _DEFAULTS.recovery_floor
-    recovery_every: int = _DEFAULTS.recovery_every
 
     @staticmethod
     def from_levels(levels, max_level):
-        return SwitchingOptions(max_level=max_level, hysteresis=levels.hysteresis, coarsen_tol=levels.coarsen_tol,
-                                recovery_tol=levels.recovery_tol, recovery_floor=levels.recovery_floor,
-                                recovery_every=levels.recovery_every)
+        """The options of a Levels (any SwitchingTolerances) with this finest level."""
+        return SwitchingOptions(max_level=max_level, **levels.tolerances())
 
     @property
     def with_recovery(self):
