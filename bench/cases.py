@@ -24,7 +24,7 @@ GRAVITY = 9.81
 
 
 def base_scene():
-    """The cantilever with linear elements, the paper's method as bench/paper.py measures it;
+    """The cantilever with linear elements, the paper's method;
     bench/run.py and bench/elements.py set the element order of each run themselves."""
     from sim.loading import load_scene
     scene = load_scene(CANTILEVER)

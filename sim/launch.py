@@ -7,8 +7,8 @@ parameters are looked up by name in the body's arrays, and a call passes the oth
 in order.
 
 Why not call the kernel directly: Taichi 1.7 checks and converts every argument in Python at
-every call, about 6 us per ndarray here; a step that passes 40 arrays would spend more time
-there than a few hundred elements take to step. After its first call (which goes through
+every call, several microseconds per ndarray; a step that passes 50 arrays would spend more
+time there than a few hundred elements take to step. After its first call (which goes through
 Taichi, compiling or loading the kernel), a Launch sets the arguments on a launch context
 itself and launches the compiled kernel (bench/compile_times.py: launch overhead). (A launch
 context cannot be reused: launching turns its array handles into raw pointers.) Set $ADAPTIVE_FEM_PLAIN_LAUNCH=1 to call through Taichi every time (tests/test_launch.py

@@ -214,8 +214,8 @@ class Run:
     def use_levels(self, levels):
         """Other level options on this run's body and kernels, with nothing built again, and a
         reset (bench/run.py steps a sweep on one Run: a build and its kernels' loading take
-        3-13 s there, a run's window often under one): another uniform level, start level, finest
-        level or switching tolerances. What the body and its kernels were built from (count,
+        longer than many of its runs): another uniform level, start level, finest level, time
+        stepping or switching tolerances. What the body and its kernels were built from (count,
         element, mode, linear_tol, precompute_samples) stays; run.cost stays the built scene's."""
         built = self.scene.levels
         kept = [name for name in ("count", "element", "mode", "linear_tol", "precompute_samples")

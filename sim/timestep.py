@@ -50,7 +50,7 @@ def stable_dt_per_level(tree, C, D, density):
 
 # A run of more steps is a mistake, not a simulation: 1e8 steps at 0.1 ms each are 3 hours.
 MAX_STEPS = 10 ** 8
-# Rough wall time per step on a 2-core CPU (measured for bench/adaptive.md, Taichi on ti.cpu):
+# Rough wall time per step on a 2-core CPU, Taichi on ti.cpu (bench/run.py measures the real ones):
 # a fixed cost, plus this much per active element; for the up-front estimate only.
 STEP_OVERHEAD_S = 30e-6
 ELEMENT_STEP_S = {"linear": 0.12e-6, "quadratic": 0.45e-6}
@@ -96,11 +96,10 @@ def equal_steps(duration, dt_limit):
 
     Equal, rather than full steps of dt_limit and a short last one: a short step at the end of
     every frame modulates dt with the frame's period, and that periodic modulation pumps energy
-    into the highest modes (a parametric instability of symplectic Euler). Measured on the free,
-    undamped, bent quadratic block at level 1 (192 tets, dt_safety 0.4, 8,000 steps): the energy
-    rose 1.9 % with the short steps, at any amplitude (it is linear), and stays within 1.2e-4 with
-    equal ones. (1 - 1e-12): a duration that is a whole number of dt_limit, but for round-off,
-    takes that number of steps.
+    into the highest modes (a parametric instability of symplectic Euler; tests/test_robustness.py
+    holds the undamped energy in a band). Multi-rate runs pass a cycle's length and limit: a
+    frame is whole cycles of equal length. (1 - 1e-12): a duration that is a whole number of
+    dt_limit, but for round-off, takes that number of steps.
     """
     count = max(1, math.ceil(duration / dt_limit * (1 - 1e-12)))
     return count, duration / count

@@ -1,4 +1,4 @@
-"""Fuzzing that runs the simulation (issue 18): random scene files, valid and invalid, each run
+"""Fuzzing that runs the simulation: random scene files, valid and invalid, each run
 for a few frames through ``main.main`` in-process, headless with the null renderer.
 
 Each case asserts the outcome its input must have:

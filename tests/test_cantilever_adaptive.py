@@ -1,5 +1,5 @@
 """The default cantilever with the paper's linear elements, adaptive against the uniform
-finest run (paper Fig. 2, issue 6). Quadratic switching: tests/test_adaptive_quadratic.py.
+finest run (paper Fig. 2). Quadratic switching: tests/test_adaptive_quadratic.py.
 
 Both runs use the real precomputed constants and ranges and the same frames; the
 adaptive one uses the recovery indicator (Levels.recovery_tol), without which coarse tets

@@ -1,4 +1,4 @@
-"""Input fuzzing (issue 9.5): random scene parameters and random, often broken, tetrahedral meshes
+"""Input fuzzing: random scene parameters and random, often broken, tetrahedral meshes
 thrown at the scene validators, the loader, the hierarchy builder and the precompute.
 
 Every case must either build or raise a clean SceneError / MeshError / MaterialError (UserError

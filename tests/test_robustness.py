@@ -1,4 +1,4 @@
-"""Robustness (issue 9): blow-up diagnosis, inversion recovery, interrupts, determinism, long runs.
+"""Robustness: blow-up diagnosis, inversion recovery, interrupts, determinism, long runs.
 Input fuzzing is in tests/test_fuzz.py.
 
 What runs where:
