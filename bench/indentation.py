@@ -120,6 +120,9 @@ def equal_accuracy(rows, reference):
 def reference_line(results):
     ref, levels = results["reference"], results["reference_levels"]
     spread = f"{100 * ref['uncertainty'] / ref['force']:.2f} %"
+    if ref["rate"] is None and len(levels) < 3:   # --quick
+        return (f"Reference: {ref['force']:.2f} N, uniform quadratic level {levels[-1]}, the finer of two levels "
+                f"(too few for Richardson extrapolation); their difference, {spread}, bounds what it resolves.")
     if ref["rate"] is None:
         return (f"Reference: {ref['force']:.2f} N, uniform quadratic level {levels[-1]}. Levels {levels} do not "
                 f"converge monotonically, so no Richardson extrapolation; the last level's change, {spread}, "
