@@ -594,6 +594,11 @@ def repeats_text(cfg):
     return f" (a window under {cfg['timing_wall_s']:g} s: the median of up to {cfg['timings']} timings in a row)"
 
 
+def table(header, rows):
+    """Markdown lines of a table: the header, its rule, a line per row of cell texts."""
+    return [f"| {' | '.join(header)} |", "|" + "---|" * len(header), *(f"| {' | '.join(row)} |" for row in rows)]
+
+
 def write_markdown(result, path):
     m = result["machine"]
     lines = ["# Benchmark: cost at equal accuracy, adaptive against uniform (bench/run.py)", "",
@@ -608,26 +613,28 @@ def write_markdown(result, path):
              "(bench/common.py switching_seconds).", "", "## Goals", "",
              f"`within noise`: the figure is within {100 * NOISE:.0f} % of the goal, which one run cannot decide; "
              "`never refined`: the cheapest adaptive run stayed at level 0 (uniform L0 plus switching passes).", "",
-             "| goal | measured | met |", "|---|---|---|"]
+             ]
+    rows = []
     for g in result["summary"]["goals"]:
         value = "-" if g["measured"] is None else f"{'> ' if g.get('lower_bound') else ''}{g['measured']:.3g}"
         met = "-" if g["met"] is None else ("yes" if g["met"] else "no")
         notes = [n for n, on in (("within noise", g.get("within_noise")),
                                  ("the adaptive run never refined", g.get("adaptive_never_refined"))) if on]
-        lines.append(f"| {g['goal']} | {value} | {met}{' (' + '; '.join(notes) + ')' if notes else ''} |")
+        rows.append((g["goal"], value, f"{met}{' (' + '; '.join(notes) + ')' if notes else ''}"))
+    lines += table(("goal", "measured", "met"), rows)
     lines += ["", "## Equal accuracy", "", "Cheapest run of each family within the target; speed-ups are ratios of "
               "wall time per simulated second (`>` a lower bound: no uniform linear level run reaches the target, "
-              "and the finest one run costs that much).", "",
-              "| setting | target | best uniform linear | best uniform quadratic | best adaptive | vs linear | "
-              "vs uniform quadratic | vs best uniform |", "|---|---|---|---|---|---|---|---|"]
+              "and the finest one run costs that much).", ""]
+    rows = []
     for r in result["summary"]["equal_accuracy"]:
         vs_linear = ratio_text(r["speedup_vs_linear"]) if r["speedup_vs_linear"] is not None else (
             f"> {r['speedup_vs_linear_lower_bound']:.1f}x" if r.get("speedup_vs_linear_lower_bound") else "-")
         adaptive = (r["best_adaptive"] or "-") + (" (never refined)" if r.get("best_adaptive_never_refined") else "")
-        lines.append(f"| {r['setting']} | {100 * r['target_error']:g} % | {r['best_uniform_linear'] or '-'} | "
-                     f"{r['best_uniform_quadratic'] or '-'} | {adaptive} | {vs_linear} | "
-                     f"{ratio_text(r['speedup_vs_uniform_quadratic'])} | {ratio_text(r['speedup_vs_best_uniform'])} |")
-    lines.append("")
+        rows.append((r["setting"], f"{100 * r['target_error']:g} %", r["best_uniform_linear"] or "-",
+                     r["best_uniform_quadratic"] or "-", adaptive, vs_linear,
+                     ratio_text(r["speedup_vs_uniform_quadratic"]), ratio_text(r["speedup_vs_best_uniform"])))
+    lines += table(("setting", "target", "best uniform linear", "best uniform quadratic", "best adaptive",
+                    "vs linear", "vs uniform quadratic", "vs best uniform"), rows) + [""]
     for setting, res in result["settings"].items():
         levels = ", ".join(f"L{k}" for k in range(result["config"]["count"]))
         lines += [f"## {setting}: E = {res['E']:g} Pa, {res['cells'][1]} cube(s) across the height at level 0", "",
@@ -635,28 +642,22 @@ def write_markdown(result, path):
                   f"{res['richardson_rate']:.2f}{'' if res.get('rate_observed', True) else ' (assumed)'}, spread of "
                   f"the pairwise extrapolations at rate 2 {100 * res['reference_spread']:.2f} %; window "
                   f"{res['window_s']:.3f} s simulated ({res['window_s'] / res['period1_beam_theory_s']:.2g} bending "
-                  "periods of beam theory).", "",
-                  f"| run | tip error | wall s / simulated s | mean active ({levels}) | switching share |",
-                  "|---|---|---|---|---|"]
-        for name, r in res["runs"].items():
-            per = ", ".join(f"{n:.0f}" for n in r["mean_active_per_level"])
-            note = f" ({r['note']})" if r.get("note") else ""
-            lines.append(f"| {name}{note} | {percent_text(r['tip_error'])} | {r['wall_per_simulated_s']:.3g} | {per} | "
-                         f"{share_text(r['switch_share'])} |")
-        lines.append("")
+                  "periods of beam theory).", ""]
+        rows = [(name + (f" ({r['note']})" if r.get("note") else ""), percent_text(r["tip_error"]),
+                 f"{r['wall_per_simulated_s']:.3g}", ", ".join(f"{n:.0f}" for n in r["mean_active_per_level"]),
+                 share_text(r["switch_share"])) for name, r in res["runs"].items()]
+        lines += table(("run", "tip error", "wall s / simulated s", f"mean active ({levels})", "switching share"),
+                       rows) + [""]
     if "frequency" in result:
         fr = result["frequency"]
         lines += ["## First bending frequency", "",
                   f"{fr['setting']}: converged modal omega_1 = {fr['converged_omega']:.3f} rad/s (Richardson over "
                   f"uniform quadratic levels, rate {fr['richardson_rate']:.2f}; beam theory "
-                  f"{fr['beam_theory_omega']:.3f}). Fitted to the undamped tip of each run:", "",
-                  "| run | fitted omega_1 (rad/s) | its level's modal omega_1 | error against converged | fit misfit |",
-                  "|---|---|---|---|---|"]
-        for name, r in fr["runs"].items():
-            modal = "-" if r["modal_omega"] is None else f"{r['modal_omega']:.3f}"
-            lines.append(f"| {name} | {r['omega_fit']:.3f} | {modal} | {percent_text(r['error'])} | "
-                         f"{100 * r['fit_rms_rel']:.2f} % |")
-        lines.append("")
+                  f"{fr['beam_theory_omega']:.3f}). Fitted to the undamped tip of each run:", ""]
+        rows = [(name, f"{r['omega_fit']:.3f}", "-" if r["modal_omega"] is None else f"{r['modal_omega']:.3f}",
+                 percent_text(r["error"]), f"{100 * r['fit_rms_rel']:.2f} %") for name, r in fr["runs"].items()]
+        lines += table(("run", "fitted omega_1 (rad/s)", "its level's modal omega_1", "error against converged",
+                        "fit misfit"), rows) + [""]
     s = result["summary"]
     lines += ["## Fixed costs and real time", ""]
     if s["step_overhead_ms"] is not None:
@@ -667,26 +668,23 @@ def write_markdown(result, path):
     if s["real_time_factor"]:
         rt = result["real_time"]
         lines += [f"Simulated seconds per wall second of each shipped scene as shipped, headless (first frames, "
-                  f"set-up not counted): with the null renderer, and writing PNGs ({rt['renderer']}).", "",
-                  "| scene | null renderer | with images | frames timed | finest level active (mean) |",
-                  "|---|---|---|---|---|"]
-        for name, v in s["real_time_factor"].items():
-            share = rt.get("finest_level_share", {}).get(name)
-            lines.append(f"| {name} | {v:.4f} | {s['real_time_factor_images'][name]:.4f} | {rt['frames'][name]} | "
-                         f"{'-' if share is None else f'{100 * share:.1f} %'} |")
-        lines.append("")
+                  f"set-up not counted): with the null renderer, and writing PNGs ({rt['renderer']}).", ""]
+        shares = rt.get("finest_level_share", {})
+        rows = [(name, f"{v:.4f}", f"{s['real_time_factor_images'][name]:.4f}", str(rt["frames"][name]),
+                 "-" if shares.get(name) is None else f"{100 * shares[name]:.1f} %")
+                for name, v in s["real_time_factor"].items()]
+        lines += table(("scene", "null renderer", "with images", "frames timed", "finest level active (mean)"),
+                       rows) + [""]
     if "worst_case" in result:
         wc = result["worst_case"]
         lines += ["## Worst case: everything refined, switching", "",
                   f"{wc['setting']}, {wc['window_s']:.3f} s simulated: adaptive {wc['ratio_to_uniform']:.3f}x the "
                   f"uniform finest run per step; {100 * wc['switched_fraction']:.0f} % of its switching intervals "
-                  "refined or coarsened something.", "",
-                  "| run | ms / step | intervals that switched | rebuilds | switching share | final active per level |",
-                  "|---|---|---|---|---|---|"]
-        for name, r in wc["runs"].items():
-            lines.append(f"| {name} | {r['ms_per_step']:.3f} | {r['passes_that_switched']} of {r['passes']} | "
-                         f"{r['rebuilds']} | {share_text(r['switch_share'])} | {r['final_active_per_level']} |")
-        lines.append("")
+                  "refined or coarsened something.", ""]
+        rows = [(name, f"{r['ms_per_step']:.3f}", f"{r['passes_that_switched']} of {r['passes']}", str(r["rebuilds"]),
+                 share_text(r["switch_share"]), str(r["final_active_per_level"])) for name, r in wc["runs"].items()]
+        lines += table(("run", "ms / step", "intervals that switched", "rebuilds", "switching share",
+                        "final active per level"), rows) + [""]
     lines += ["![tip error against cost](results.png)", ""]
     with open(path, "w") as handle:
         handle.write("\n".join(lines))
