@@ -234,7 +234,7 @@ def write_markdown(res, path):
         lines.append(f"| {c['order']} | {c['level']} | {c['elements']} | {c['step']['median'] * 1e3:.3f} | "
                      f"{c['dt_s']:.3g} | {c['wall_per_sim_s']:.3g} | {c['element_updates_per_s'] / 1e6:.2f} | "
                      f"{f'{points / 1e6:.2f}' if points else '-'} | {f'{ratio:.2f}x' if ratio else '-'} |")
-    lines += ["", "Issue 13's goal: a quadratic element costs at most 6x a linear tet per step (same level, same "
+    lines += ["", "The goal: a quadratic element costs at most 6x a linear tet per step (same level, same "
               "element count: the ratio of the step times). Quadrature points: 4 per quadratic element.", "",
               "## 3. Cost at equal static accuracy", "",
               "Cheapest uniform run of each order whose static tip error is within the target, in wall time per "
