@@ -5,7 +5,6 @@ GGUI tests skip only when no Vulkan driver is installed and CI is unset; with CI
 (``.ci/run`` sets CI=true and installs Mesa's lavapipe driver) a missing driver is a failure.
 """
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -19,9 +18,9 @@ from sim.render import (FrameWriter, SurfaceFrame, color_by_level, color_by_mate
 from sim.render import writer as writer_module
 from sim.render.legend import level_legend
 from sim.scene import Render
+from tests.system import IN_CI, require_vulkan, require_xvfb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-IN_CI = bool(os.environ.get("CI"))
 RESOLUTION = (160, 120)
 GROUND_HEIGHT = -0.5  # m, below the beam, so the ground shows around it
 BOX_LOW, BOX_SIZE = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.25, 0.25])  # the cantilever's box, m
@@ -105,15 +104,6 @@ def taichi_cpu():
     # the process (tests/test_precompute.py, tests/test_quadratic.py; cause not found).
     init_taichi("cpu", "f32", offline_cache=False)
     return ti
-
-
-def require_vulkan():
-    from sim.render.ggui import vulkan_driver_present
-    found, description = vulkan_driver_present()
-    if not found:
-        if IN_CI:
-            pytest.fail(f"CI is set, so GGUI must run, but: {description}")
-        pytest.skip(description)
 
 
 @pytest.fixture(scope="module")
@@ -566,10 +556,7 @@ WINDOW_SCRIPT = textwrap.dedent("""
 
 
 def run_window_script(max_frames, cwd):
-    if shutil.which("xvfb-run") is None:
-        if IN_CI:
-            pytest.fail("CI is set but xvfb-run is missing (apt-get install xvfb xauth)")
-        pytest.skip("xvfb-run is not installed")
+    require_xvfb()
     require_vulkan()
     environment = dict(os.environ, PYTHONPATH=ROOT)
     result = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", WINDOW_SCRIPT, str(max_frames)], cwd=cwd,
@@ -601,10 +588,7 @@ def test_interactive_window_keys(tmp_path):
 
 def test_main_window_ends_after_frames(tmp_path):
     """main.py with a display opens the window; --frames makes it end by itself (scripted use)."""
-    if shutil.which("xvfb-run") is None:
-        if IN_CI:
-            pytest.fail("CI is set but xvfb-run is missing (apt-get install xvfb xauth)")
-        pytest.skip("xvfb-run is not installed")
+    require_xvfb()
     require_vulkan()
     result = subprocess.run(["xvfb-run", "-a", sys.executable, os.path.join(ROOT, "main.py"), "scenes/cantilever.py",
                              "--frames", "2", "--element", "linear", "--res", "320x180"],

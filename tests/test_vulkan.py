@@ -19,8 +19,9 @@ import sys
 import numpy as np
 import pytest
 
+from tests.system import require_vulkan
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-IN_CI = bool(os.environ.get("CI"))
 
 SCRIPT = """
 import dataclasses, json, sys
@@ -59,12 +60,7 @@ def tips(arch):
 
 @pytest.fixture(scope="module")
 def vulkan_and_cpu():
-    from sim.render.ggui import vulkan_driver_present
-    found, description = vulkan_driver_present()
-    if not found:
-        if IN_CI:
-            pytest.fail(f"CI is set, so the Vulkan backend must run, but: {description}")
-        pytest.skip(description)
+    require_vulkan()
     vulkan = tips("vulkan")
     assert vulkan["backend"] == "vulkan", f"Taichi fell back to {vulkan['backend']}: no Vulkan device"
     return vulkan, tips("cpu")
