@@ -184,7 +184,19 @@ def lighten_kernel_debug_info():
     return True
 
 
-def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None, offline_cache=True):
+def end_taichi():
+    """Ends the running Taichi program, its arrays detached first (sim.arrays.forget_arrays):
+    the next init_taichi starts a new one."""
+    forget_arrays()
+    ti.reset()
+    _started.update(key=None, runtime=None, info=None)
+
+
+# The program init_taichi started last, and with what: a call asking for the same keeps it.
+_started = dict(key=None, runtime=None, info=None)
+
+
+def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None, offline_cache=True, fresh=False):
     """ti.init on the requested backend; the CPU, with a note on stderr, when it is not available.
 
     arch: "cpu", "cuda", "vulkan" or "metal"; precision: "f32" or "f64", the float type of
@@ -193,7 +205,19 @@ def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None
     $TI_OFFLINE_CACHE_FILE_PATH); offline_cache: False compiles every kernel afresh (tests that
     must not read the cache). Returns a dict: requested (arch), backend (what runs),
     precision, note (the text printed, or None), taichi (version "1.7.4").
+
+    A second call with the same arguments keeps the running program, and with it every kernel
+    already built: ti.init would drop them, and building a kernel's IR again costs about as much
+    as loading it from the offline cache (several runs in one process: tests, the fuzzer, the
+    bench). ``fresh`` starts a new program anyway (tests of what a new program does).
     """
+    key = (arch, precision, bool(deterministic), None if cache_dir is None else str(cache_dir), bool(offline_cache))
+    runtime = impl.get_runtime()
+    if (not fresh and _started["key"] == key and _started["runtime"] is runtime
+            and runtime.prog is not None):
+        if _started["info"]["note"]:
+            print(f"note: {_started['info']['note']}", file=sys.stderr)
+        return dict(_started["info"])
     fp = ti.f64 if precision == "f64" else ti.f32
     backends = dict(cpu=ti.cpu, cuda=ti.cuda, vulkan=ti.vulkan, metal=ti.metal)
     options = dict(default_fp=fp, offline_cache=offline_cache, cfg_optimization=False, opt_level=0)
@@ -224,5 +248,7 @@ def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None
     except Exception as error:  # a missing driver shows up in many forms
         note(f"backend {arch} failed ({error}); running on cpu")
         ti.init(arch=ti.cpu, **options)
-    return dict(requested=requested, backend=current_arch_name(), precision=precision,
+    info = dict(requested=requested, backend=current_arch_name(), precision=precision,
                 note="; ".join(notes) or None, taichi=".".join(str(v) for v in ti.__version__))
+    _started.update(key=key, runtime=impl.get_runtime(), info=info)
+    return dict(info)

@@ -8,7 +8,7 @@ import pytest
 # Tests import the project's packages from the repository root.
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from sim.backend import OFFLINE_CACHE_BYTES  # noqa: E402
+from sim.backend import OFFLINE_CACHE_BYTES, end_taichi  # noqa: E402
 from sim.runner import CACHE_ENV  # noqa: E402
 from sim.simulator import SERIAL_ENV  # noqa: E402
 
@@ -41,3 +41,14 @@ def session_cache_dir():
     else:
         os.environ[CACHE_ENV] = previous
     shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def taichi_program_per_module():
+    """Each test module starts a Taichi program of its own; the tests within it share theirs
+    where they ask for the same one (sim.backend.init_taichi keeps it, and its built kernels).
+    A program kept across modules left GGUI drawing nothing in tests/test_render.py after
+    tests/test_multirate.py and tests/test_quadratic.py had shared an f64 program (cause not
+    found)."""
+    end_taichi()
+    yield

@@ -61,7 +61,7 @@ def test_a_second_body_compiles_nothing_in_the_same_process(tmp_path):
     (other mesh size, level count, material count, with and without the collider and the load)
     must materialize no kernel instance: the count of compiled instances stays where the first
     body left it. A fresh ti.init first, so no earlier test's kernels count."""
-    init_taichi("cpu", "f32")
+    init_taichi("cpu", "f32", fresh=True)
     first = Run(body((4, 1, 1), 2, collider=True, load=True), cache_dir=str(tmp_path), log=lambda *a: None)
     step_both_paths(first)
     first.sim.warm_up()

@@ -65,7 +65,7 @@ def test_arrays_of_an_earlier_program_cannot_touch_the_next():
     from sim.backend import init_taichi
     init_taichi("cpu", "f32")
     earlier = [zeros(64 + i, element=(3,)) for i in range(50)]
-    init_taichi("cpu", "f32")
+    init_taichi("cpu", "f32", fresh=True)
     later = [zeros(64 + i, element=(3,)) for i in range(50)]
     for i, array in enumerate(later):
         array.from_numpy(np.full((64 + i, 3), i, np.float32))

@@ -102,7 +102,7 @@ def taichi_cpu():
     # The simulator's arch; GGUI needs only a Vulkan driver besides. offline_cache=False: with
     # the on-disk kernel cache, GGUI's images came out blank when f64 tests had run earlier in
     # the process (tests/test_precompute.py, tests/test_quadratic.py; cause not found).
-    init_taichi("cpu", "f32", offline_cache=False)
+    init_taichi("cpu", "f32", offline_cache=False, fresh=True)
     return ti
 
 
