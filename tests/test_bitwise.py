@@ -171,14 +171,18 @@ def test_thread_count_changes_no_bit(tmp_path):
 
     scene = tmp_path / "drop.py"
     scene.write_text(DROP_SCENE)
-    results = []
+    results, processes = [], {}
+    for threads in (1, 2, 4):   # side by side: most of a run is one thread building kernels
+        env = dict(os.environ, TI_CPU_MAX_NUM_THREADS=str(threads))
+        with open(tmp_path / f"threads_{threads}.err", "w") as err:   # a file: a full pipe would stall a run
+            processes[threads] = subprocess.Popen(
+                [sys.executable, os.path.join(ROOT, "main.py"), str(scene), "--headless", "--renderer", "null",
+                 "--no-video", "--export", "vtu", "--out", str(tmp_path / f"threads_{threads}")],
+                env=env, stdout=subprocess.DEVNULL, stderr=err)
+    for threads, process in processes.items():
+        assert process.wait(timeout=600) == 0, (tmp_path / f"threads_{threads}.err").read_text()[-3000:]
     for threads in (1, 2, 4):
         out = tmp_path / f"threads_{threads}"
-        env = dict(os.environ, TI_CPU_MAX_NUM_THREADS=str(threads))
-        done = subprocess.run([sys.executable, os.path.join(ROOT, "main.py"), str(scene), "--headless", "--renderer",
-                               "null", "--no-video", "--export", "vtu", "--out", str(out)],
-                              env=env, capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stderr[-3000:]
         with open(out / "stats.csv") as handle:
             rows = [{k: v for k, v in row.items() if k != "step_ms"} for row in csv.DictReader(handle)]
         last = meshio.read(out / "volume" / "volume_00100.vtu")

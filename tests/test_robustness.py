@@ -739,9 +739,9 @@ def test_keyboard_interrupt_inside_the_precompute_leaves_the_cache_clean(tmp_pat
 # ------------------------------------------------------------------ 4. determinism
 def test_runs_are_bitwise_identical_with_one_two_or_four_threads(tmp_path, wrapper):
     """The same scene gives identical stats.csv (every column but step_ms, a wall time) and
-    bitwise identical final positions and velocities: twice with --deterministic (one CPU
-    thread), twice with two threads (uniform and adaptive), one thread against two and four
-    (adaptive, multi-rate), and the serial launch path against the parallel one.
+    bitwise identical final positions and velocities, each run in its own process: one thread
+    (--deterministic) against two (uniform), and against two, four and the serial launch path
+    (adaptive, multi-rate). Runs that agree across thread counts and processes also repeat.
 
     Why this holds in parallel: the active list and the vertex lists are built in index
     order, forces, masses and nodal strains are gathered per vertex over a fixed list of
@@ -754,12 +754,12 @@ def test_runs_are_bitwise_identical_with_one_two_or_four_threads(tmp_path, wrapp
         args = [scene, "--headless", "--renderer", "null", "--no-video", "--frames", "12", "--out", tmp_path / tag]
         return start_main(wrapper, args + list(flags), env=dict(env, ROBUST_DUMP=str(tmp_path / f"{tag}.npy")))
 
-    runs = {"one_a": ["--deterministic"], "one_b": ["--deterministic"], "uniform_a": ["--mode", "uniform"],
-            "uniform_b": ["--mode", "uniform"], "adaptive_a": [], "adaptive_b": [], "four": [], "serial": []}
+    runs = {"one": ["--deterministic"], "uniform_one": ["--mode", "uniform", "--deterministic"],
+            "uniform_two": ["--mode", "uniform"], "two": [], "four": [], "serial": []}
     # tests/conftest.py puts every run on the parallel path; "serial" takes the CPU default
     env = {"four": {"TI_CPU_MAX_NUM_THREADS": "4"}, "serial": {SERIAL_ENV: str(SERIAL_MAX_ACTIVE)}}
     tags = list(runs)
-    for pair in (tags[0:2], tags[2:4], tags[4:6], tags[6:8]):  # two at a time: two cores
+    for pair in (tags[0:2], tags[2:4], tags[4:6]):  # two at a time: two cores
         processes = [launch(tag, *runs[tag], env=env.get(tag, {})) for tag in pair]
         for process in processes:
             status, _, err = finish(process)
@@ -768,14 +768,9 @@ def test_runs_are_bitwise_identical_with_one_two_or_four_threads(tmp_path, wrapp
     def stats(tag):
         return [{k: v for k, v in row.items() if k != "step_ms"} for row in read_stats(tmp_path / tag / "stats.csv")]
 
-    assert stats("one_a") == stats("one_b")
-    one_a, one_b = np.load(tmp_path / "one_a.npy"), np.load(tmp_path / "one_b.npy")
-    assert one_a.tobytes() == one_b.tobytes(), f"max difference {np.abs(one_a - one_b).max()}"
-
-    for mode in ("uniform", "adaptive"):
-        assert stats(f"{mode}_a") == stats(f"{mode}_b"), mode
-        a, b = np.load(tmp_path / f"{mode}_a.npy"), np.load(tmp_path / f"{mode}_b.npy")
-        assert np.all(np.isfinite(a)) and a.tobytes() == b.tobytes(), f"{mode}: max difference {np.abs(a - b).max()}"
-    for tag, what in (("adaptive_a", "two threads"), ("four", "four threads"), ("serial", "the serial path")):
-        assert stats("one_a") == stats(tag), f"one thread and {what} must agree"
-        assert np.load(tmp_path / "one_a.npy").tobytes() == np.load(tmp_path / f"{tag}.npy").tobytes(), what
+    for one, tag, what in (("uniform_one", "uniform_two", "two threads, uniform"), ("one", "two", "two threads"),
+                           ("one", "four", "four threads"), ("one", "serial", "the serial path")):
+        assert stats(one) == stats(tag), f"one thread and {what} must agree"
+        a, b = np.load(tmp_path / f"{one}.npy"), np.load(tmp_path / f"{tag}.npy")
+        assert np.all(np.isfinite(a)) and a.tobytes() == b.tobytes(), f"{what}: max difference {np.abs(a - b).max()}"
+    assert stats("one") != stats("uniform_one"), "the adaptive run must differ from the uniform one"
