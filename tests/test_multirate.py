@@ -31,9 +31,15 @@ def block_scene(levels, element="quadratic", gravity=(0.0, 0.0, 0.0), dt=None, g
                  simulation=simulation, levels=Levels(element=element, **levels))
 
 
-def make_run(scene):
+def make_run(scene, serial=False):
+    """A Run; ``serial``: on the CPU's serial path (a frame's steps in one launch), which
+    tests/conftest.py turns off for the suite, for runs of many small steps."""
     from sim.runner import Run
-    return Run(scene, cache_dir=None, log=lambda line: None)
+    from sim.simulator import SERIAL_MAX_ACTIVE
+    run = Run(scene, cache_dir=None, log=lambda line: None)
+    if serial:
+        run.sim.serial_max_active = SERIAL_MAX_ACTIVE
+    return run
 
 
 def set_stepping(run, mode):
@@ -98,38 +104,144 @@ def test_one_level_multirate_is_global_stepping_bit_for_bit(element):
     assert results["multirate"].tobytes() == results["global"].tobytes()
 
 
-# ------------------------------------------------------------------ convergence on a fixed cut
-@pytest.mark.parametrize("levels", [2, 3])
-def test_multirate_converges_to_global_stepping_on_a_fixed_cut(levels):
-    """A fixed cut (no switching), f64: multi-rate with finest step h against global stepping
-    at the same h, over the same 20 ms of the bent block's swing. The difference comes from the
-    coarse levels' longer steps and shrinks with the cycle H = 2^(levels - 1) h at an observed
-    order of at least 1."""
-    init_taichi("cpu", "f64")
-    duration = 0.02
-    errors, cycles = [], []
-    run = make_run(block_scene(dict(count=levels, mode="uniform", uniform_level=0), frame_time=duration))
-    cut = mixed_cut(run.tree, levels)
-    limit = run.sim.time_stepping.finest_step(np.arange(levels))   # the 0.4 x stable multi-rate step
-    base_cycles = int(np.ceil(duration / (limit * 2 ** (levels - 1))))
-    for refinement in (1, 2, 4):
-        count = base_cycles * refinement
-        h = duration / (count * 2 ** (levels - 1))
-        finals = {}
-        for mode in ("multirate", "global"):
-            run.sim.time_stepping = dataclasses.replace(run.sim.time_stepping, mode=mode, dt=h * (1 + 1e-9))
-            run.reset()
-            run.sim.set_active(cut)
-            bend(run)
+# ------------------------------------------------------------------ passes in the launch
+def test_passes_inside_the_serial_launch_are_the_hosts():
+    """The switching passes the serial launch runs among its steps (sim.schedule.pass_due,
+    full_pass) are the ones the host runs between launches: the same states bit for bit, the
+    same number of passes and switches, adaptive and multi-rate with switches changing the
+    cycle, full and light passes alternating."""
+    init_taichi("cpu", "f32")
+    from sim.loading import load_scene
+
+    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, cells=(4, 1, 1)),
+                                levels=dataclasses.replace(scene.levels, switch_interval=5, recovery_every=3))
+    results = {}
+    for where in ("launch", "host"):
+        run = make_run(scene, serial=True)
+        if where == "host":
+            run.sim._passes_in_launch = lambda: False
+        switches, cycles = 0, {run.sim.cycle_steps}
+        for _ in range(6):
             stats = run.advance_frame()
-            assert stats.steps == count * 2 ** (levels - 1), (mode, stats.steps)
-            finals[mode] = run.snapshot().x
-        errors.append(np.abs(finals["multirate"] - finals["global"]).max())
-        cycles.append(h * 2 ** (levels - 1))
-    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    print(f"{levels} levels: cycle {cycles}, max |x_multirate - x_global| {errors}, observed orders {orders}")
-    assert errors[0] > 0.0, "no difference at all: the coarse levels did not take longer steps"
-    assert np.all(orders >= 1.0 - 0.1), orders   # 0.1: the asymptotic regime is near, not reached
+            switches += stats.refinements + stats.coarsenings
+            cycles.add(run.sim.cycle_steps)
+        results[where] = (state(run), run.sim.pass_count, switches, run.sim.passes_in_launch, cycles)
+    launch, host = results["launch"], results["host"]
+    assert launch[3] > 0 and host[3] == 0
+    assert launch[2] > 0 and len(launch[4]) > 1, "no switch changed the cycle: nothing was tested"
+    assert launch[1:3] == host[1:3]
+    assert launch[0].tobytes() == host[0].tobytes()
+
+
+# ------------------------------------------------------------------ adaptive agreement
+def test_adaptive_multirate_cantilever_tip_agrees_with_global_stepping():
+    """The default adaptive cantilever over 1 s (switching at cycle boundaries, coarse levels at
+    their own steps): the tip's path agrees with the global-step adaptive run within 3 % of its
+    largest deflection, frame by frame."""
+    init_taichi("cpu", "f32")
+    from sim.loading import load_scene
+
+    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
+    tips, evaluations = {}, {}
+    for mode in ("multirate", "global"):
+        run = make_run(dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, time_stepping=mode)),
+                       serial=True)   # the default cantilever's own path
+        path, count = [], 0
+        for _ in range(30):
+            stats = run.advance_frame()
+            path.append(stats.probes["tip"][1])
+            count += stats.element_evaluations
+        tips[mode], evaluations[mode] = np.array(path), count
+    largest = np.abs(tips["global"]).max()
+    gap = np.abs(tips["multirate"] - tips["global"]).max() / largest
+    print(f"tip gap {gap:.2%} of {largest:.4f} m; element evaluations multirate/global "
+          f"{evaluations['multirate'] / evaluations['global']:.3f}")
+    assert largest > 0.05
+    assert gap < 0.03, gap
+    assert evaluations["multirate"] < 0.9 * evaluations["global"]
+
+
+# ------------------------------------------------------------------ energy
+def level_forces(run, dof):
+    """{level: its active tets' forces on the degrees of freedom (hanging shares on their
+    masters)} at the current positions, f64."""
+    out, above = {}, 0.0
+    for level in sorted(run.sim.level_steps(1.0), reverse=True):   # f_l = f(>= l) - f(> l)
+        from_here = run.sim.constrained_forces(from_level=level)[dof].astype(np.float64)
+        out[level], above = from_here - above, from_here
+    return out
+
+
+def multirate_shadow_energy(run, energy):
+    """The energy the multi-rate cycle keeps to O(h^4), at a cycle boundary.
+
+    A cycle (kick level l by h_l, then the finer levels' sub-cycles) is conjugate, by the half
+    kicks of every level, v -> v + sum_l (h_l / 2) M^-1 f_l, to the symmetric nested impulse
+    method (half kick, sub-cycles, half kick). Being symmetric, that method keeps a modified
+    energy with only even powers of h, which the Baker-Campbell-Hausdorff formula gives as
+        H + sum_l h_l^2 (v.K_l v / 12 - f_l.M^-1 F_l / 12 - |f_l|^2_M^-1 / 24) + O(h^4),
+    K_l the stiffness of level l's tets, F_l the forces of the levels finer than l. Evaluated
+    here at the half-kicked velocities, with v.K_l v from central differences of f_l along v.
+    With one level and linear forces its first three terms are the single-level test's
+    K + U + (h/2) v.f; K + U + sum_l (h_l / 2) v.f_l alone is kept to O(h^2) only (bands of
+    3.3e-3 at dt_safety 0.4 and 8e-4 at 0.2 on this block, f64)."""
+    sim = run.sim
+    snap = run.snapshot()
+    dof = snap.vertex_used & ~snap.vertex_hanging
+    m = sim.active.vertex_mass.to_numpy()[dof, None].astype(np.float64)
+    steps = sim.level_steps(sim.last_dt)
+    forces = level_forces(run, dof)
+    v = snap.v[dof].astype(np.float64) + sum(0.5 * h * forces[level] / m for level, h in steps.items())
+    along = np.zeros(snap.v.shape)
+    along[dof] = v * (1e-3 / np.abs(v).max())   # 1 mm at most, on a 1 m block
+    x = snap.x.astype(np.float64)
+    run.set_positions(x + along)
+    ahead = level_forces(run, dof)
+    run.set_positions(x - along)
+    behind = level_forces(run, dof)
+    run.set_positions(x)
+    scale = np.abs(v).max() / 1e-3
+    total = energy["elastic"] + 0.5 * float(np.sum(m * v * v))
+    for level, h in steps.items():
+        vKv = -float(np.sum(v * (ahead[level] - behind[level]))) * scale / 2.0
+        finer = sum((forces[k] for k in steps if k > level), np.zeros_like(v))
+        total += h * h * (vKv / 12.0 - float(np.sum(forces[level] * finer / m)) / 12.0
+                          - float(np.sum(forces[level] ** 2 / m)) / 24.0)
+    return total
+
+
+def energy_band(run, cycles, safety):
+    """(shadow energies at frame ends relative to the first frame's, kinetic energies relative
+    to the same) over ``cycles`` cycles of the bent block, 3 levels mixed, at ``safety``."""
+    run.sim.time_stepping = dataclasses.replace(run.sim.time_stepping, dt_safety=safety)
+    run.reset()
+    run.sim.set_active(mixed_cut(run.tree, 3))
+    bend(run)
+    totals, kinetic, done = [], [], 0
+    while done < cycles:
+        stats = run.advance_frame()
+        done += stats.steps // run.sim.cycle_steps
+        totals.append(multirate_shadow_energy(run, stats.energy))   # from the first frame on: it needs h
+        kinetic.append(stats.energy["kinetic"])
+    return np.array(totals) / totals[0] - 1.0, np.array(kinetic) / totals[0]
+
+
+def test_undamped_multirate_energy_stays_in_a_band_without_drift():
+    """The undamped bent block, 3 levels mixed, 10,000 cycles at the default dt_safety, f32: the
+    shadow energy (multirate_shadow_energy) at every frame end stays within 2e-3 of its start,
+    and its mean does not drift (under 1e-3, test_robustness's single-level bound)."""
+    init_taichi("cpu", "f32")
+    from sim.scene import Simulation
+
+    run = make_run(block_scene(dict(count=3, mode="uniform", uniform_level=0)), serial=True)
+    relative, kinetic = energy_band(run, 10_000, Simulation.dt_safety)
+    tenth = max(1, len(relative) // 10)
+    drift = relative[-tenth:].mean() - relative[:tenth].mean()
+    print(f"band {relative.min():+.2e} .. {relative.max():+.2e}, drift {drift:+.2e} over {len(relative)} frames")
+    assert kinetic.max() > 0.3, "the block hardly moved: nothing was traded"
+    assert abs(drift) < 1e-3, drift
+    assert np.abs(relative).max() < 2e-3, (relative.min(), relative.max())
 
 
 # ------------------------------------------------------------------ momentum
@@ -169,68 +281,54 @@ def test_free_multirate_run_keeps_linear_and_angular_momentum(precision, toleran
     assert np.abs(L - L0).max() < tolerance * l_scale, (L, L0)
 
 
-# ------------------------------------------------------------------ energy
-def multirate_shadow_energy(run, energy):
-    """K + U + sum_l (h_l / 2) v . f_l at a cycle boundary, f_l each level's forces (their
-    hanging shares on the masters), h_l its step: with one level the single-level test's
-    K + U + dt/2 v . f, which kick-then-drift keeps exactly for a linear system. With several
-    levels, whose force matrices do not commute, it is kept to O(h^2) only: a linear chain of
-    springs in two levels, stepped as here, stays within -4.0e-3, -9.5e-4, -2.3e-4 of its
-    start at 0.4, 0.2, 0.1 of the fine springs' limit, bounded and without drift."""
-    sim = run.sim
-    snap = run.snapshot()
-    dof = snap.vertex_used & ~snap.vertex_hanging
-    v = snap.v[dof].astype(np.float64)
-    total, above = energy["kinetic"] + energy["elastic"], 0.0
-    for level, h in sorted(sim.level_steps(sim.last_dt).items(), reverse=True):   # f_l = f(>= l) - f(> l)
-        from_here = sim.constrained_forces(from_level=level)[dof].astype(np.float64)
-        total += 0.5 * h * float(np.sum(v * (from_here - above)))
-        above = from_here
-    return total
-
-
-def energy_band(run, cycles):
-    """(relative shadow energies at frame ends from the first frame's, kinetic energies) over
-    ``cycles`` cycles of the bent block."""
-    totals, kinetic, done = [], [], 0
-    while done < cycles:
-        stats = run.advance_frame()
-        done += stats.steps // run.sim.cycle_steps
-        totals.append(multirate_shadow_energy(run, stats.energy))   # from the first frame on: it needs h
-        kinetic.append(stats.energy["kinetic"])
-    return np.array(totals) / totals[0] - 1.0, np.array(kinetic) / totals[0]
-
-
-def test_undamped_multirate_energy_stays_in_a_band_without_drift():
-    """The undamped bent block, 3 levels mixed, 10,000 cycles at the default dt_safety: the
-    multi-rate shadow energy at every frame end stays within a band of its start, and its
-    mean does not drift (less than 1e-3, test_robustness's single-level bound). The band is
-    the scheme's O(h^2) (multirate_shadow_energy): measured +3.6e-3 at 0.4 and +1.4e-3 at 0.2
-    over the same simulated time, so it must shrink at least 2.5x when h halves; energy
-    pumped by a resonance would not."""
-    init_taichi("cpu", "f32")
+# ------------------------------------------------------------------ energy, its order in h
+def test_the_shadow_energy_band_shrinks_as_h_to_the_fourth():
+    """f64, the same block over the same simulated time at the default dt_safety and half of it:
+    the band shrinks by at least 8x (16x is h^4; measured 16.4x over 10,000 cycles). An error of
+    the shadow energy's h^2 terms would leave 4x, and energy pumped by a resonance would not
+    shrink at all."""
+    init_taichi("cpu", "f64")
     from sim.scene import Simulation
 
-    scene = block_scene(dict(count=3, mode="uniform", uniform_level=0))
-    bands = {}
-    for safety, cycles in ((Simulation.dt_safety, 10_000), (0.5 * Simulation.dt_safety, 5_000)):
-        run = make_run(scene)
-        run.sim.time_stepping = dataclasses.replace(run.sim.time_stepping, dt_safety=safety)
-        run.sim.set_active(mixed_cut(run.tree, 3))
-        bend(run)
-        relative, kinetic = energy_band(run, cycles)
-        if safety == Simulation.dt_safety:
-            frames = len(relative) // 4   # the second run's simulated time
-            tenth = max(1, len(relative) // 10)
-            drift = relative[-tenth:].mean() - relative[:tenth].mean()
-            print(f"dt_safety {safety}: band {relative.min():+.2e} .. {relative.max():+.2e}, drift {drift:+.2e}")
-            assert abs(drift) < 1e-3, drift
-            assert np.abs(relative).max() < 5e-3, (relative.min(), relative.max())
-            assert kinetic.max() > 0.3, "the block hardly moved: nothing was traded"
-            relative = relative[:frames]
-        bands[safety] = np.abs(relative).max()
-    print(f"bands over the same {frames} frames: {bands}")
-    assert bands[Simulation.dt_safety] > 2.5 * bands[0.5 * Simulation.dt_safety], bands
+    run = make_run(block_scene(dict(count=3, mode="uniform", uniform_level=0)), serial=True)
+    bands = {safety: np.abs(energy_band(run, cycles, safety)[0]).max()
+             for safety, cycles in ((Simulation.dt_safety, 1_500), (0.5 * Simulation.dt_safety, 3_000))}
+    print(f"bands: {bands}")
+    assert bands[Simulation.dt_safety] > 8.0 * bands[0.5 * Simulation.dt_safety], bands
+
+
+# ------------------------------------------------------------------ convergence on a fixed cut
+@pytest.mark.parametrize("levels", [2, 3])
+def test_multirate_converges_to_global_stepping_on_a_fixed_cut(levels):
+    """A fixed cut (no switching), f64: multi-rate with finest step h against global stepping
+    at the same h, over the same 20 ms of the bent block's swing. The difference comes from the
+    coarse levels' longer steps and shrinks with the cycle H = 2^(levels - 1) h at an observed
+    order of at least 1."""
+    init_taichi("cpu", "f64")
+    duration = 0.02
+    errors, cycles = [], []
+    run = make_run(block_scene(dict(count=levels, mode="uniform", uniform_level=0), frame_time=duration))
+    cut = mixed_cut(run.tree, levels)
+    limit = run.sim.time_stepping.finest_step(np.arange(levels))   # the 0.4 x stable multi-rate step
+    base_cycles = int(np.ceil(duration / (limit * 2 ** (levels - 1))))
+    for refinement in (1, 2, 4):
+        count = base_cycles * refinement
+        h = duration / (count * 2 ** (levels - 1))
+        finals = {}
+        for mode in ("multirate", "global"):
+            run.sim.time_stepping = dataclasses.replace(run.sim.time_stepping, mode=mode, dt=h * (1 + 1e-9))
+            run.reset()
+            run.sim.set_active(cut)
+            bend(run)
+            stats = run.advance_frame()
+            assert stats.steps == count * 2 ** (levels - 1), (mode, stats.steps)
+            finals[mode] = run.snapshot().x
+        errors.append(np.abs(finals["multirate"] - finals["global"]).max())
+        cycles.append(h * 2 ** (levels - 1))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    print(f"{levels} levels: cycle {cycles}, max |x_multirate - x_global| {errors}, observed orders {orders}")
+    assert errors[0] > 0.0, "no difference at all: the coarse levels did not take longer steps"
+    assert np.all(orders >= 1.0 - 0.1), orders   # 0.1: the asymptotic regime is near, not reached
 
 
 # ------------------------------------------------------------------ what the marks read
@@ -262,62 +360,3 @@ def test_each_level_keeps_the_strain_of_its_last_kick():
             sim.set_positions(positions[-1])
             sim.compute_forces()
             assert np.abs(strains[chosen] - sim.tet_strain()[chosen]).max() > 1e-6 * np.abs(expected[chosen]).max()
-
-
-# ------------------------------------------------------------------ passes in the launch
-def test_passes_inside_the_serial_launch_are_the_hosts():
-    """The switching passes the serial launch runs among its steps (sim.schedule.pass_due,
-    full_pass) are the ones the host runs between launches: the same states bit for bit, the
-    same number of passes and switches, adaptive and multi-rate with switches changing the
-    cycle, full and light passes alternating."""
-    init_taichi("cpu", "f32")
-    from sim.loading import load_scene
-    from sim.simulator import SERIAL_MAX_ACTIVE
-
-    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
-    scene = dataclasses.replace(scene, geometry=dataclasses.replace(scene.geometry, cells=(4, 1, 1)),
-                                levels=dataclasses.replace(scene.levels, switch_interval=5, recovery_every=3))
-    results = {}
-    for where in ("launch", "host"):
-        run = make_run(scene)
-        run.sim.serial_max_active = SERIAL_MAX_ACTIVE   # the CPU default (tests/conftest.py sets 0)
-        if where == "host":
-            run.sim._passes_in_launch = lambda: False
-        switches, cycles = 0, {run.sim.cycle_steps}
-        for _ in range(6):
-            stats = run.advance_frame()
-            switches += stats.refinements + stats.coarsenings
-            cycles.add(run.sim.cycle_steps)
-        results[where] = (state(run), run.sim.pass_count, switches, run.sim.passes_in_launch, cycles)
-    launch, host = results["launch"], results["host"]
-    assert launch[3] > 0 and host[3] == 0
-    assert launch[2] > 0 and len(launch[4]) > 1, "no switch changed the cycle: nothing was tested"
-    assert launch[1:3] == host[1:3]
-    assert launch[0].tobytes() == host[0].tobytes()
-
-
-# ------------------------------------------------------------------ adaptive agreement
-def test_adaptive_multirate_cantilever_tip_agrees_with_global_stepping():
-    """The default adaptive cantilever over 1 s (switching at cycle boundaries, coarse levels at
-    their own steps): the tip's path agrees with the global-step adaptive run within 3 % of its
-    largest deflection, frame by frame."""
-    init_taichi("cpu", "f32")
-    from sim.loading import load_scene
-
-    scene = load_scene(os.path.join(ROOT, "scenes", "cantilever.py"))
-    tips, evaluations = {}, {}
-    for mode in ("multirate", "global"):
-        run = make_run(dataclasses.replace(scene, levels=dataclasses.replace(scene.levels, time_stepping=mode)))
-        path, count = [], 0
-        for _ in range(30):
-            stats = run.advance_frame()
-            path.append(stats.probes["tip"][1])
-            count += stats.element_evaluations
-        tips[mode], evaluations[mode] = np.array(path), count
-    largest = np.abs(tips["global"]).max()
-    gap = np.abs(tips["multirate"] - tips["global"]).max() / largest
-    print(f"tip gap {gap:.2%} of {largest:.4f} m; element evaluations multirate/global "
-          f"{evaluations['multirate'] / evaluations['global']:.3f}")
-    assert largest > 0.05
-    assert gap < 0.03, gap
-    assert evaluations["multirate"] < 0.9 * evaluations["global"]
