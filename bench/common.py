@@ -1,5 +1,5 @@
 """What every benchmark script shares: the log, Taichi synchronisation, a compiled and reset
-Run, a fresh Taichi runtime per run, Richardson extrapolation, quartiles, timing, machine and
+Run, Taichi for each run, Richardson extrapolation, quartiles, timing, machine and
 commit information, JSON."""
 import datetime
 import json
@@ -29,12 +29,13 @@ def quiet(*_):
 
 
 # ---------------------------------------------------------------- Taichi
-def fresh_taichi(arch="cpu", precision="f32"):
-    """A new Taichi runtime (every array and compiled kernel of the last one dropped)."""
-    import taichi as ti
+def start_taichi(arch="cpu", precision="f32"):
+    """Taichi for the next run: the running program, its built kernels kept (sim.backend.init_taichi
+    starts one when none runs with these arguments), after the last run's arrays are collected."""
+    import gc
 
     from sim.backend import init_taichi
-    ti.reset()
+    gc.collect()
     return init_taichi(arch, precision)
 
 

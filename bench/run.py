@@ -10,7 +10,10 @@ Settings: "small", the stiff cantilever (E = 2e7 Pa, root strain 0.6 %) with the
 scene's 2 cubes across the height at level 0; "small_coarse_base", the same beam with one cube
 across, where uniform quadratic level 0 is too coarse and adaptivity has to work; "large", the
 soft beam (E = 5e5 Pa, root strain 24 %) on the scene's mesh; "large_coarse_base", the soft
-beam with one cube across.
+beam with one cube across; "small_coarse_base_4" and "large_coarse_base_4", the coarse bases
+with four levels (their uniform rows borrowed: DEEPER). Each setting also runs the adaptive
+quadratic defaults with global stepping ("global-step adaptive"), plotted beside the
+multi-rate runs and left out of the equal-accuracy rows.
 
 Every run starts at rest, is damped near critically for the first bending mode (velocity
 damping 2 omega_1, beam theory) and settles under gravity over two bending periods. Its tip:
@@ -22,13 +25,14 @@ the tip probe's mean vertical displacement over the last fifth of the window. Re
   uniform quadratic runs, levels 0-2; large_coarse_base shares it (the same beam).
 The first bending frequency is fitted to undamped tip oscillations of the uniform quadratic
 runs and compared with the converged modal value (scikit-fem's generalized eigenproblem).
+Per element: an adaptive step's cost per element evaluation against a uniform step's of about
+as many tets (per_element).
 
 Cost: wall time per simulated second over the window, switching passes included, reading the
 samples not. Runs go one after another in this one process, so that every figure of a table
 comes from the same machine and minute. The runs of one setting, element order and mode share
 one Run, each with its own level options and a reset (bench/common.py Runs); any other run gets
-a fresh Taichi runtime (bench/common.py fresh_taichi: its kernels then load from the offline
-cache instead of compiling again)."""
+a Run of its own on the same Taichi program, whose kernels serve every body."""
 import argparse
 import dataclasses
 import functools
@@ -49,30 +53,40 @@ import elements  # noqa: E402  (static_tips)
 
 # setting -> (material setting of bench/cases.py, level-0 cubes along x, y, z of the same beam)
 SETTINGS_BENCH = {"small": ("small", (8, 2, 2)), "small_coarse_base": ("small", (4, 1, 1)),
-                  "large": ("large", (8, 2, 2)), "large_coarse_base": ("large", (4, 1, 1))}
+                  "large": ("large", (8, 2, 2)), "large_coarse_base": ("large", (4, 1, 1)),
+                  "small_coarse_base_4": ("small", (4, 1, 1)), "large_coarse_base_4": ("large", (4, 1, 1))}
+# The four-level settings: level L of one cube across is level L - 1 of the scene's mesh (two
+# across; the Kuhn split refines into itself) with the same elements, and levels 0-2 are the
+# three-level coarse base's: their uniform rows are those runs', named after where they come
+# from, and only the adaptive runs are new. setting -> (its level count, the settings whose
+# uniform runs it borrows: the same levels, one level finer).
+DEEPER = {"small_coarse_base_4": (4, "small_coarse_base", "small"), "large_coarse_base_4": (4, "large_coarse_base", "large")}
 TARGETS = (0.10, 0.05, 0.02, 0.01)     # tip-error targets of the equal-accuracy rows
-# Two fresh runtimes stepping the same work on this shared machine differ by up to 1.5x in cost
+# Two runs stepping the same work on this shared machine differ by up to 1.5x in cost
 # (measured 2026-12-21: the same 192 level-0 tets at 2.16 and 1.42 s per simulated s), while a
 # short window's timings in a row, whose median is its cost, agree within 10-25 %: a ratio this
 # close to a goal decides nothing.
 NOISE = 0.5
 FAMILIES = ("uniform linear", "uniform quadratic", "adaptive")
 FULL = dict(name="full", count=3, window_periods=2.0, samples=200, timings=3, timing_wall_s=3.0,
-            settings=("small_coarse_base", "small", "large", "large_coarse_base"),   # large before its coarse base
+            # large before its coarse bases, the three-level settings before the four-level ones
+            settings=("small_coarse_base", "small", "large", "large_coarse_base", "small_coarse_base_4",
+                      "large_coarse_base_4"),
             # (recovery_tol, max level) of the sweep. Left out, as the costliest and never the cheapest
             # adaptive run at any target of any setting (2026-12-21): rt 0.05 at max L2 (57 s per
             # simulated s on the stiff beam), and at max L1 (about 60 s of the budget)
             sweep=((0.2, 1), (0.1, 1), (0.2, 2), (0.1, 2)),
             # uniform quadratic static solutions behind the converged tip (level 3 of the scene's
             # mesh has 140k nodes: minutes in the sparse solver)
-            static_levels=dict(small_coarse_base=4, small=3),
+            static_levels=dict(small_coarse_base=4, small=3, small_coarse_base_4=4),
             # uniform (element order, level) too costly to run whole: a short window is timed and
             # scaled, the tip error is the static solution's (the stiff beam's quadratic L2: 130 s whole)
             scaled=dict(small=(("linear", 3), ("quadratic", 2))), scaled_steps=300,
             frequency=dict(setting="small", levels=(0, 1), periods=3.0, modal_levels=(0, 1, 2)),
             overhead_blocks=9, overhead_steps=2000,
             real_time_frames=30, real_time_wall_s=4.0, real_time_scenes="all",
-            worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5))
+            worst_case=dict(setting="large", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0, periods=0.5),
+            per_element=dict(setting="large", periods=0.5, steps=300, repeats=3))
 QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10, timings=2, timing_wall_s=1.0,
              settings=("small_coarse_base",), sweep=((0.1, 1),),
              static_levels=dict(small_coarse_base=2), scaled=dict(small_coarse_base=(("quadratic", 1),)),
@@ -81,7 +95,8 @@ QUICK = dict(name="quick", count=2, window_periods=0.2, samples=10, timings=2, t
              overhead_blocks=2, overhead_steps=100,
              real_time_frames=2, real_time_wall_s=5.0, real_time_scenes=("cantilever.py",),
              worst_case=dict(setting="small_coarse_base", recovery_tol=0.01, coarsen_tol=0.1, hysteresis=1.0,
-                             periods=0.1))
+                             periods=0.1),
+             per_element=dict(setting="small_coarse_base", periods=0.1, steps=20, repeats=1))
 log = common.log
 
 
@@ -98,7 +113,13 @@ def scene_for(setting, order, mode, count, level=None, recovery_tol="keep", max_
 
 
 def family(name):
+    """The run's family: "uniform linear", "uniform quadratic", "adaptive" (multi-rate, the
+    default), or "global-step adaptive" (every level at the finest active level's step)."""
     return "adaptive" if name.startswith("adaptive") else " ".join(name.split()[:2])
+
+
+def level_count(setting, cfg):
+    return DEEPER[setting][0] if setting in DEEPER else cfg["count"]
 
 
 def runs_of(setting, cfg):
@@ -106,12 +127,14 @@ def runs_of(setting, cfg):
     and scales, scaled_run); adaptive linear and quadratic
     with the level selection condition alone (no indicator) and with the recovery indicator at
     the scene's own defaults (labelled from the scene's values); adaptive quadratic over a sweep
-    of recovery_tol and the finest level (the sweep's copy of the defaults left out)."""
-    count = cfg["count"]
+    of recovery_tol and the finest level (the sweep's copy of the defaults left out); the
+    adaptive quadratic defaults again with global stepping. No uniform runs for a four-level
+    setting (DEEPER: it borrows them)."""
+    count = level_count(setting, cfg)
     out = {}
     scaled = cfg["scaled"].get(setting, ())
     for order in ("linear", "quadratic"):
-        for level in range(count):
+        for level in range(count if setting not in DEEPER else 0):
             if (order, level) not in scaled:
                 out[f"uniform {order} L{level}"] = scene_for(setting, order, "uniform", count, level)[0]
     defaults = base_scene().levels
@@ -125,12 +148,32 @@ def runs_of(setting, cfg):
         if (rt, max_level) != (defaults.recovery_tol, default_max):
             out[f"adaptive quadratic rt={rt:g} max L{max_level}"] = scene_for(
                 setting, "quadratic", "adaptive", count, recovery_tol=rt, max_level=max_level)[0]
+    out[f"global-step adaptive quadratic defaults (rt={defaults.recovery_tol:g}, max L{default_max})"] = scene_for(
+        setting, "quadratic", "adaptive", count, time_stepping="global")[0]
     return out
 
 
+def borrowed_uniform_rows(setting, settings):
+    """A four-level setting's uniform rows: levels 0-2 from its three-level coarse base, level 3
+    from the scene's mesh one level finer (DEEPER)."""
+    count, same_levels, one_finer = DEEPER[setting]
+    rows = {}
+    for name, row in settings[same_levels]["runs"].items():
+        if name.startswith("uniform"):
+            rows[f"{name} (of {same_levels})"] = dict(row)
+    for name, row in settings[one_finer]["runs"].items():
+        if name.startswith("uniform") and f"L{count - 2}" in name.split():
+            level_name = name.replace(f"L{count - 2}", f"L{count - 1}")
+            rows[f"{level_name} (= {one_finer}'s L{count - 2})"] = dict(row, mean_active_per_level=[0.0] * (count - 1)
+                                                                       + [row["mean_active_per_level"][-1]])
+    for row in rows.values():
+        row["mean_active_per_level"] = (list(row["mean_active_per_level"]) + [0.0] * count)[:count]
+    return rows
+
+
 def simulate(scene, window, samples, count, timing_wall_s=0.0, timings=1, runs=None, body=None):
-    """Steps one run over ``window`` simulated seconds in a fresh Taichi runtime, or on the Run
-    that ``runs`` (common.Runs) holds for ``body``; returns its measurements. The wall clock
+    """Steps one run over ``window`` simulated seconds on a new Run, or on the Run that ``runs``
+    (common.Runs) holds for ``body``; returns its measurements. The wall clock
     runs only while the body steps, not while samples are read.
     A run whose window took under ``timing_wall_s`` is stepped again from its start (reset,
     the same chunks, nothing read) until it has ``timings`` timings or they add up to that
@@ -193,7 +236,7 @@ def scaled_run(setting, order, level, cfg):
     time per simulated second; its tip error is the static solution's (stated)."""
     count = level + 1
     scene = scene_for(setting, order, "uniform", count, level)[0]
-    common.fresh_taichi()
+    common.start_taichi()
     run = common.make_run(scene)
     dt = run.current_dt()
     steps = cfg["scaled_steps"]
@@ -215,13 +258,14 @@ def monotone(q):
     return len(q) >= 3 and (q[1] - q[0]) * (q[2] - q[1]) > 0 and (q[-1] - q[-2]) * (q[-2] - q[-3]) > 0
 
 
-def measure(setting, cfg, same_beam=None):
+def measure(setting, cfg, done):
     """One setting's runs and reference. The small settings' reference is the converged static
     tip; "large"'s is Richardson over its own settled uniform quadratic runs, and a coarse base
-    of the large beam takes that of ``same_beam`` (the measured "large" setting: the same beam
-    on the scene's finer mesh) when given."""
+    of the large beam takes that of "large" (the same beam on the scene's finer mesh). ``done``:
+    the settings measured so far (a four-level setting borrows their uniform rows)."""
     material, cells = SETTINGS_BENCH[setting]
-    count = cfg["count"]
+    count = level_count(setting, cfg)
+    same_beam = done.get("large") if material == "large" and setting != "large" else None
     theory = scene_for(setting, "quadratic", "uniform", count, 0)[1]
     window = cfg["window_periods"] * theory["period1"]
     rows = {}
@@ -236,8 +280,10 @@ def measure(setting, cfg, same_beam=None):
             f"({time.perf_counter() - t0:.1f} s)")
     for order, level in cfg["scaled"].get(setting, ()):
         rows[f"uniform {order} L{level} (scaled)"] = scaled_run(setting, order, level, cfg)
+    if setting in DEEPER:
+        rows.update(borrowed_uniform_rows(setting, done))
     out = dict(cells=cells, material=material, E=SETTINGS[material]["E"], window_s=window,
-               period1_beam_theory_s=theory["period1"], runs=rows)
+               period1_beam_theory_s=theory["period1"], level_count=count, runs=rows)
     if material == "small":
         static = [r["tip_m"] for r in static_tips("quadratic", cfg["static_levels"][setting], cells)]
         # not converging monotonically, or too few levels for a rate: the clamped edges' cap, 2
@@ -351,7 +397,7 @@ def step_overhead(cfg):
         base_scene().levels, element="quadratic", count=1, mode="uniform", uniform_level=0))
     scene = dataclasses.replace(scene, probes={}, geometry=dataclasses.replace(
         scene.geometry, cells=(1, 1, 1), size=(0.125, 0.125, 0.125)))
-    common.fresh_taichi()
+    common.start_taichi()
     run = common.make_run(scene)
     default_path = "serial" if run.sim.serial_max_active > 0 else "parallel"
     out = {}
@@ -389,7 +435,7 @@ def real_time(cfg):
     for path in paths:
         name = os.path.basename(path)
         scene = load_scene(path)
-        common.fresh_taichi()
+        common.start_taichi()
         run = common.make_run(scene)
         frame_limit = min(cfg["real_time_frames"], scene.simulation.frames)
         null[name] = frames_timed[name] = None
@@ -428,6 +474,72 @@ def real_time(cfg):
                 finest_level_share=finest_share)
 
 
+def per_element(cfg):
+    """What an element evaluation costs in an adaptive step against a uniform step of about the
+    same element count, order and path. The setting's adaptive default run, stopped mid-swing,
+    keeps its mixed cut (hanging vertices, several levels) with switching off and steps on it
+    with global and multi-rate stepping; a uniform quadratic beam of the same cross-section, its
+    level (0 or 1) and length chosen for about as many tets, steps beside it. Cost: wall time over
+    element evaluations (a multi-rate step evaluates only the levels due, while every free
+    vertex drifts), the median of ``repeats`` windows, on the parallel path (a launch a step)
+    and on the serial one (the steps of a window in one launch)."""
+    w = cfg["per_element"]
+    count = cfg["count"]
+    scene, theory = scene_for(w["setting"], "quadratic", "adaptive", count)
+    common.start_taichi()
+    run = common.make_run(scene)
+    run.advance_to(w["periods"] * theory["period1"])
+    cut = run.sim.state.tet_active.to_numpy().astype(bool)
+    per_level = run.sim.stats()["active_per_level"][:count]
+    hanging = run.sim.stats()["hanging"]
+    run.sim.switching = None
+    # 6 tets a cube, 2 x 2 cubes across, 8 children a tet: the level and length nearest the cut's count
+    level, cubes = min(((L, max(1, round(int(cut.sum()) / (24 * 8 ** L)))) for L in (0, 1)),
+                       key=lambda lc: abs(24 * lc[1] * 8 ** lc[0] - int(cut.sum())))
+    uniform_scene = scene_for(w["setting"], "quadratic", "uniform", 2, level)[0]
+    uniform_scene = dataclasses.replace(uniform_scene, probes={}, geometry=dataclasses.replace(
+        uniform_scene.geometry, cells=(cubes, 2, 2), size=(0.125 * cubes, 0.25, 0.25)))
+    uniform = common.make_run(uniform_scene)
+
+    def cost(run, prepare):
+        """Median wall seconds per element evaluation over the windows."""
+        sim = run.sim
+        per_evaluation = []
+        for _ in range(w["repeats"]):
+            prepare()
+            dt = run.current_dt()
+            run.advance_to(run.time + 10 * dt)   # compiles this path's kernels, outside the window
+            evaluations = sim.element_evaluations
+            common.sync()
+            began = time.perf_counter()
+            run.advance_to(run.time + w["steps"] * dt)
+            common.sync()
+            per_evaluation.append((time.perf_counter() - began) / (sim.element_evaluations - evaluations))
+        return float(np.median(per_evaluation))
+
+    def on_the_cut(mode):
+        def prepare():
+            run.sim.time_stepping = dataclasses.replace(run.sim.time_stepping, mode=mode)
+            run.reset()
+            run.sim.set_active(cut)
+        return prepare
+
+    out = dict(setting=w["setting"], active_per_level=per_level, hanging=hanging,
+               uniform_tets=int(uniform.sim.active_count), paths={})
+    for path, serial_max in (("parallel", 0), ("serial", 10 ** 9)):
+        run.sim.serial_max_active = uniform.sim.serial_max_active = serial_max
+        ns = dict(uniform=1e9 * cost(uniform, uniform.reset),
+                  adaptive_global=1e9 * cost(run, on_the_cut("global")),
+                  adaptive_multirate=1e9 * cost(run, on_the_cut("multirate")))
+        ns.update(ratio_global=ns["adaptive_global"] / ns["uniform"],
+                  ratio_multirate=ns["adaptive_multirate"] / ns["uniform"])
+        out["paths"][path] = ns
+        log(f"per element, {path} path: uniform {ns['uniform']:.0f} ns ({out['uniform_tets']} tets), adaptive "
+            f"{ns['adaptive_global']:.0f} ns global ({ns['ratio_global']:.2f}x), {ns['adaptive_multirate']:.0f} ns "
+            f"multi-rate ({ns['ratio_multirate']:.2f}x); cut {per_level}, {hanging} hanging")
+    return out
+
+
 def worst_case(cfg):
     """Everything at the finest level, switching: the soft beam swinging under gravity from the
     finest level, with a recovery_tol tight enough to keep it there and coarsening allowed where
@@ -447,7 +559,7 @@ def worst_case(cfg):
                   coarsen_tol=w["coarsen_tol"], hysteresis=w["hysteresis"])[0]}
     out = {}
     for name, scene in scenes.items():
-        common.fresh_taichi()
+        common.start_taichi()
         run = common.make_run(scene)
         sim = run.sim
         rebuilds_at_start = sim.rebuild_count   # those of the set-up and warm-up
@@ -540,9 +652,20 @@ def goals(result):
          ratio("small_coarse_base", 0.02, "speedup_vs_uniform_quadratic"), at_least=2.0)
     goal("large_5pct", "large, 5 %: adaptive >= 2x cheaper than the cheapest uniform run of either order",
          ratio("large", 0.05, "speedup_vs_best_uniform"), at_least=2.0)
+    for setting, floor in (("small", 5.0), ("small_coarse_base", 7.0), ("large", 2.0)):
+        goal(f"{setting}_1pct", f"{setting}, 1 %: adaptive >= {floor:g}x cheaper than the cheapest uniform run of "
+             "either order", ratio(setting, 0.01, "speedup_vs_best_uniform"), at_least=floor)
+    for setting in DEEPER:
+        goal(f"{setting}_1pct", f"{setting}, 1 %: adaptive >= 10x cheaper than the cheapest uniform run of either "
+             "order", ratio(setting, 0.01, "speedup_vs_best_uniform"), at_least=10.0)
+    pe = (result["summary"].get("per_element") or {}).get("parallel")
+    goal("per_element", "an adaptive step's element evaluation at most 1.2x a uniform step's (same element count, "
+         "order, parallel path)", pe and pe["ratio_global"], at_most=1.2)
     wc = result.get("worst_case")
     goal("worst_case_per_step", "everything refined, switching: at most 1.1x uniform per step", wc and wc["ratio_to_uniform"], at_most=1.1)
     rt = result["summary"].get("real_time_factor", {}).get("cantilever.py")
+    goal("real_time_default_cantilever_floor", "the default cantilever at 0.2x real time or faster (null renderer)",
+         rt, at_least=0.2)
     goal("real_time_default_cantilever", "the default cantilever at real time or faster (null renderer)", rt, at_least=1.0)
     so = result["summary"].get("step_overhead_ms")
     goal("step_overhead", "step overhead at most 0.03 ms", so, at_most=0.03, noisy=False)
@@ -570,6 +693,7 @@ def summarize(result):
                              real_time_factor_images=rt.get("real_time_factor_images", {}),
                              finest_level_share=rt.get("finest_level_share", {}),
                              worst_case_ratio_to_uniform=result.get("worst_case", {}).get("ratio_to_uniform"),
+                             per_element=result.get("per_element", {}).get("paths"),
                              max_switching_share=max_switching_share(result["settings"]))
     result["summary"]["goals"] = goals(result)
     return result
@@ -636,7 +760,7 @@ def write_markdown(result, path):
     lines += table(("setting", "target", "best uniform linear", "best uniform quadratic", "best adaptive",
                     "vs linear", "vs uniform quadratic", "vs best uniform"), rows) + [""]
     for setting, res in result["settings"].items():
-        levels = ", ".join(f"L{k}" for k in range(result["config"]["count"]))
+        levels = ", ".join(f"L{k}" for k in range(res.get("level_count", result["config"]["count"])))
         lines += [f"## {setting}: E = {res['E']:g} Pa, {res['cells'][1]} cube(s) across the height at level 0", "",
                   f"Reference tip {res['reference_tip_m'] * 1e3:.4f} mm: {res['reference_kind']}, rate "
                   f"{res['richardson_rate']:.2f}{'' if res.get('rate_observed', True) else ' (assumed)'}, spread of "
@@ -675,6 +799,15 @@ def write_markdown(result, path):
                 for name, v in s["real_time_factor"].items()]
         lines += table(("scene", "null renderer", "with images", "frames timed", "finest level active (mean)"),
                        rows) + [""]
+    if "per_element" in result:
+        pe = result["per_element"]
+        lines += ["## Per element: adaptive against uniform", "",
+                  f"{pe['setting']}'s adaptive default run, stopped mid-swing on its cut ({', '.join(map(str, pe['active_per_level']))} "
+                  f"active per level, {pe['hanging']} hanging vertices), switching off, against a uniform quadratic "
+                  f"beam of {pe['uniform_tets']} tets: wall ns per element evaluation.", ""]
+        rows = [(path, f"{r['uniform']:.0f}", f"{r['adaptive_global']:.0f} ({r['ratio_global']:.2f}x)",
+                 f"{r['adaptive_multirate']:.0f} ({r['ratio_multirate']:.2f}x)") for path, r in pe["paths"].items()]
+        lines += table(("path", "uniform", "adaptive, global stepping", "adaptive, multi-rate"), rows) + [""]
     if "worst_case" in result:
         wc = result["worst_case"]
         lines += ["## Worst case: everything refined, switching", "",
@@ -709,11 +842,13 @@ def plot(result, path):
     rows_of_plots = -(-len(settings) // columns)
     fig, axes = plt.subplots(rows_of_plots, columns, figsize=(6 * columns, 5 * rows_of_plots), squeeze=False)
     styles = {"uniform linear": ("tab:red", "s"), "uniform quadratic": ("tab:blue", "o"),
-              "adaptive": ("tab:green", "^")}
+              "adaptive": ("tab:green", "^"), "global-step adaptive": ("tab:olive", "v")}
     for ax, setting in zip(axes.ravel(), settings):
         rows = result["settings"][setting]["runs"]
         for fam, (colour, marker) in styles.items():
             names = [n for n in rows if family(n) == fam]
+            if not names:
+                continue
             pts = [(max(abs(rows[n]["tip_error"]), 1e-4), rows[n]["wall_per_simulated_s"]) for n in names]
             ax.scatter(*zip(*pts), color=colour, marker=marker, label=fam, zorder=3)
             front = pareto(pts)
@@ -728,7 +863,8 @@ def plot(result, path):
         ax.set_xlabel("|tip error| against the converged reference")
         ax.set_ylabel("wall s per simulated s")
         res = result["settings"][setting]
-        ax.set_title(f"{setting}: E {res['E']:g} Pa, {res['cells'][1]} cube(s) across at level 0", fontsize=9)
+        ax.set_title(f"{setting}: E {res['E']:g} Pa, {res['cells'][1]} cube(s) across at level 0, "
+                     f"{res.get('level_count', result['config']['count'])} levels", fontsize=9)
         ax.legend(fontsize=8, title="lines: Pareto fronts", title_fontsize=7)
     for ax in axes.ravel()[len(settings):]:
         ax.set_visible(False)
@@ -749,7 +885,7 @@ def write_outputs(result, out_dir):
         plot(result, os.path.join(out_dir, "results.png"))
 
 
-SECTIONS = ("accuracy", "frequency", "overhead", "real_time", "worst_case")
+SECTIONS = ("accuracy", "frequency", "overhead", "per_element", "real_time", "worst_case")
 
 
 def main(argv=None):
@@ -770,7 +906,7 @@ def main(argv=None):
             write_outputs(summarize(json.load(handle)), out_dir)
         return 0
     cfg = QUICK if args.quick else FULL
-    backend = common.fresh_taichi()
+    backend = common.start_taichi()
     command = "python bench/run.py" + "".join(f" {a}" for a in (sys.argv[1:] if argv is None else argv))
     result = dict(config=cfg, machine=common.machine_info(backend),
                   commit=common.git_commit(own_files=("bench/results.",)), command=command, settings={})
@@ -786,12 +922,14 @@ def main(argv=None):
         save("overhead")
     if "accuracy" in sections:
         for setting in cfg["settings"]:
-            same_beam = result["settings"].get("large") if setting == "large_coarse_base" else None
-            result["settings"][setting] = measure(setting, cfg, same_beam)
+            result["settings"][setting] = measure(setting, cfg, result["settings"])
             save(f"accuracy {setting}")
     if "frequency" in sections:
         result["frequency"] = frequency(cfg)
         save("frequency")
+    if "per_element" in sections:
+        result["per_element"] = per_element(cfg)
+        save("per_element")
     if "worst_case" in sections:
         result["worst_case"] = worst_case(cfg)
         save("worst_case")

@@ -71,7 +71,7 @@ def test_every_setting_has_each_family_measured_against_a_reference(quick):
     assert result["settings"]
     for setting, res in result["settings"].items():
         assert positive(res["reference_tip_m"]), setting
-        assert {family(n) for n in res["runs"]} == set(FAMILIES)
+        assert {family(n) for n in res["runs"]} == set(FAMILIES) | {"global-step adaptive"}
         assert any("defaults" in n for n in res["runs"]), "the scene's own defaults are a row"
         for name, r in res["runs"].items():
             assert math.isfinite(r["tip_error"]) and positive(r["wall_per_simulated_s"]), name
