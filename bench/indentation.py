@@ -38,7 +38,9 @@ import common as bench  # noqa: E402  (bench/common.py: make_run, machine_info, 
 from sim.backend import init_taichi  # noqa: E402
 
 INDENTATION = os.path.join(SCENES_DIR, "indentation.py")
-TARGETS = (0.10, 0.05, 0.02)   # force errors for the equal-accuracy comparison
+# force errors for the equal-accuracy comparison; at 1 % the reference (uniform quadratic L3) resolves
+# about 0.6 % (its last level's change), which the table says
+TARGETS = (0.10, 0.05, 0.02, 0.01)
 FULL = dict(name="full", levels=4, adaptive_counts=(3, 4), hold_window=(0.9, 1.0))
 QUICK = dict(name="quick", levels=2, adaptive_counts=(2,), hold_window=(0.3, 0.35))
 log = bench.log
@@ -200,14 +202,14 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="levels 0-1 and a short press, to a temporary folder")
     parser.add_argument("--out", help="output folder (default: bench/, or a temporary one with --quick)")
     parser.add_argument("--arch", default="cpu")
-    parser.add_argument("--replot", action="store_true", help="rewrite the table and plot from indentation.json")
+    parser.add_argument("--replot", action="store_true", help="recompute the comparison and rewrite the table and plot from indentation.json")
     args = parser.parse_args(argv)
     if args.replot:
         folder = args.out or HERE
         with open(os.path.join(folder, "indentation.json")) as handle:
             results = json.load(handle)
-        write_markdown(results, os.path.join(folder, "indentation.md"))
-        plot(results, os.path.join(folder, "indentation.png"))
+        results["equal_accuracy"] = equal_accuracy(results["runs"], results["reference"]["force"])   # TARGETS as now
+        bench.write_results(folder, "indentation", results, write_markdown, plot)
         return 0
     cfg = QUICK if args.quick else FULL
     out_dir = args.out or (os.path.join(tempfile.gettempdir(), "adaptive_fem_indentation_quick") if args.quick else HERE)
