@@ -723,6 +723,11 @@ def table(header, rows):
     return [f"| {' | '.join(header)} |", "|" + "---|" * len(header), *(f"| {' | '.join(row)} |" for row in rows)]
 
 
+def section(title, text, header, rows):
+    """Markdown lines of a section: its title, a paragraph, a table."""
+    return [f"## {title}", "", text, "", *table(header, rows), ""]
+
+
 def write_markdown(result, path):
     m = result["machine"]
     lines = ["# Benchmark: cost at equal accuracy, adaptive against uniform (bench/run.py)", "",
@@ -774,14 +779,14 @@ def write_markdown(result, path):
                        rows) + [""]
     if "frequency" in result:
         fr = result["frequency"]
-        lines += ["## First bending frequency", "",
-                  f"{fr['setting']}: converged modal omega_1 = {fr['converged_omega']:.3f} rad/s (Richardson over "
-                  f"uniform quadratic levels, rate {fr['richardson_rate']:.2f}; beam theory "
-                  f"{fr['beam_theory_omega']:.3f}). Fitted to the undamped tip of each run:", ""]
         rows = [(name, f"{r['omega_fit']:.3f}", "-" if r["modal_omega"] is None else f"{r['modal_omega']:.3f}",
                  percent_text(r["error"]), f"{100 * r['fit_rms_rel']:.2f} %") for name, r in fr["runs"].items()]
-        lines += table(("run", "fitted omega_1 (rad/s)", "its level's modal omega_1", "error against converged",
-                        "fit misfit"), rows) + [""]
+        lines += section("First bending frequency",
+                         f"{fr['setting']}: converged modal omega_1 = {fr['converged_omega']:.3f} rad/s (Richardson "
+                         f"over uniform quadratic levels, rate {fr['richardson_rate']:.2f}; beam theory "
+                         f"{fr['beam_theory_omega']:.3f}). Fitted to the undamped tip of each run:",
+                         ("run", "fitted omega_1 (rad/s)", "its level's modal omega_1", "error against converged",
+                          "fit misfit"), rows)
     s = result["summary"]
     lines += ["## Fixed costs and real time", ""]
     if s["step_overhead_ms"] is not None:
@@ -801,13 +806,14 @@ def write_markdown(result, path):
                        rows) + [""]
     if "per_element" in result:
         pe = result["per_element"]
-        lines += ["## Per element: adaptive against uniform", "",
-                  f"{pe['setting']}'s adaptive default run, stopped mid-swing on its cut ({', '.join(map(str, pe['active_per_level']))} "
-                  f"active per level, {pe['hanging']} hanging vertices), switching off, against a uniform quadratic "
-                  f"beam of {pe['uniform_tets']} tets: wall ns per element evaluation.", ""]
         rows = [(path, f"{r['uniform']:.0f}", f"{r['adaptive_global']:.0f} ({r['ratio_global']:.2f}x)",
                  f"{r['adaptive_multirate']:.0f} ({r['ratio_multirate']:.2f}x)") for path, r in pe["paths"].items()]
-        lines += table(("path", "uniform", "adaptive, global stepping", "adaptive, multi-rate"), rows) + [""]
+        lines += section("Per element: adaptive against uniform",
+                         f"{pe['setting']}'s adaptive default run, stopped mid-swing on its cut "
+                         f"({', '.join(map(str, pe['active_per_level']))} active per level, {pe['hanging']} hanging "
+                         f"vertices), switching off, against a uniform quadratic beam of {pe['uniform_tets']} tets: "
+                         "wall ns per element evaluation.",
+                         ("path", "uniform", "adaptive, global stepping", "adaptive, multi-rate"), rows)
     if "worst_case" in result:
         wc = result["worst_case"]
         lines += ["## Worst case: everything refined, switching", "",
@@ -937,7 +943,26 @@ def main(argv=None):
         result["real_time"] = real_time(cfg)
         save("real_time")
     log(f"wrote {out_dir}/results.json, .md, .png in {result['wall_s']:.0f} s")
+    if not args.quick and os.path.abspath(out_dir) == HERE:
+        log(f"kept as {archive(out_dir, result)}")
     return 0
+
+
+def archive(out_dir, result):
+    """A full run's results under bench/runs/, named by its date and commit, without the runs'
+    tip series (most of results.json's size): results.{json,md,png} hold the latest run,
+    runs/ every one (docs/performance.md)."""
+    kept = json.loads(json.dumps(common.to_jsonable(result)))
+    for setting in kept["settings"].values():
+        for row in setting["runs"].values():
+            row.pop("series", None)
+    folder = os.path.join(out_dir, "runs")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"{result['machine']['date'][:10]}_{result['commit']['commit'][:10]}.json")
+    with open(path + ".tmp", "w") as handle:
+        json.dump(kept, handle, indent=1)
+    os.replace(path + ".tmp", path)
+    return path
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Checked against independent facts: with one level it is global stepping bit for bit; on a
 fixed cut it converges to global stepping as the cycle shrinks, at first order or better;
-whole elements' kicks keep linear and angular momentum; a shadow energy stays in a band;
+whole elements' kicks keep linear and angular momentum; the modified energy of the symmetric
+method the cycle is conjugate to stays in a band and shrinks as h^4;
 the strains the switching marks read are each level's last kick's; adaptive runs switch at
 cycle boundaries and land near global stepping's. (Thread counts: test_robustness's
 determinism test runs the default, multi-rate, adaptive cantilever.)
