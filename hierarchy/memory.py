@@ -1,11 +1,11 @@
-"""How much memory a hierarchy's Taichi fields will take, known before anything is built.
+"""How much memory a hierarchy's Taichi arrays will take, known before anything is built.
 
 Next to the hierarchy so that both the scene check (sim/scene.py) and the tree builder
 (sim/body.py) can refuse a body that would not fit, without importing each other.
 """
 from hierarchy.tree import estimate_tet_count
 
-# Rough bytes per tetrahedron and per vertex of all Taichi fields, for the memory estimate.
+# Rough bytes per tetrahedron and per vertex of all Taichi arrays, for the memory estimate.
 BYTES_PER_TET = 220
 # A quadratic tet adds its 10 node ids, 10 nodal forces, a 10-entry gather list and 4
 # quadrature-point strains.
@@ -21,7 +21,7 @@ def estimate_vertex_count(tet_count, element="linear"):
 
 
 def estimate_memory(level0_tet_count, levels, element="linear"):
-    """Bytes the fields of a hierarchy will take."""
+    """Bytes the arrays of a hierarchy will take."""
     tets = estimate_tet_count(level0_tet_count, levels)
     per_tet = BYTES_PER_QUADRATIC_TET if element == "quadratic" else BYTES_PER_TET
     return tets * per_tet + estimate_vertex_count(tets, element) * BYTES_PER_VERTEX
