@@ -450,6 +450,8 @@ class Simulator:
             steps += check_every
             sums = reductions.to_numpy()
             residual, acting = sums[Sum.RESIDUAL], sums[Sum.ACTING]
+            if not (math.isfinite(residual) and math.isfinite(acting)):   # diverged: a NaN must not read as 0
+                return StaticResult(steps, math.inf, False, refined, coarsened)
             ratio = math.sqrt(residual / acting) if acting > 0 else 0.0
             if ratio <= tol:
                 break

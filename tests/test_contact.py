@@ -259,6 +259,23 @@ def stvk_uniaxial_stretches(E, nu, true_stress):
     return fsolve(residual, [1.0 + true_stress / E, 1.0 - nu * true_stress / E], xtol=1e-13)
 
 
+def test_a_static_solve_that_turns_non_finite_does_not_report_converged():
+    # A NaN in the state makes the residual NaN; the solve must end as not converged, not
+    # read it as a residual of 0 (a quadratic cube on rollers under pressure at dt_safety 0.5
+    # once came back "converged" with NaN positions).
+    scene = Scene(name="poisoned", geometry=Box(cells=(1, 1, 1), size=(1.0, 1.0, 1.0)),
+                  material=isotropic(E=1.0e5, nu=0.3, density=100.0),
+                  simulation=Simulation(frames=1, gravity=(0.0, -9.81, 0.0), fixed=lambda X: X[:, 1] <= 1e-9),
+                  levels=Levels(count=1, mode="uniform", uniform_level=0))
+    run = Run(scene, ".", cache_dir=None, log=lambda *a: None)
+    x = run.tree.vertex_rest.copy()
+    x[np.argmax(x[:, 1])] = np.nan
+    run.set_positions(x)
+    _, result = run.solve_static(tol=1e-6, max_steps=200)
+    assert not result.converged, result
+    assert not math.isfinite(result.residual), result
+
+
 @pytest.mark.parametrize("element", ["linear", "quadratic"])
 def test_a_surface_pressure_compresses_a_block_as_uniaxial_stress(element):
     # 1 kPa on the top face of a 1 m cube on rollers (each cut face held normal to itself): the
