@@ -157,15 +157,13 @@ def borrowed_uniform_rows(setting, settings):
     """A four-level setting's uniform rows: levels 0-2 from its three-level coarse base, level 3
     from the scene's mesh one level finer (DEEPER)."""
     count, same_levels, one_finer = DEEPER[setting]
-    rows = {}
-    for name, row in settings[same_levels]["runs"].items():
-        if name.startswith("uniform"):
-            rows[f"{name} (of {same_levels})"] = dict(row)
+    rows = {f"{name} (of {same_levels})": dict(row) for name, row in settings[same_levels]["runs"].items()
+            if name.startswith("uniform")}
     for name, row in settings[one_finer]["runs"].items():
         if name.startswith("uniform") and f"L{count - 2}" in name.split():
-            level_name = name.replace(f"L{count - 2}", f"L{count - 1}")
-            rows[f"{level_name} (= {one_finer}'s L{count - 2})"] = dict(row, mean_active_per_level=[0.0] * (count - 1)
-                                                                       + [row["mean_active_per_level"][-1]])
+            level_name = name.replace(f"L{count - 2}", f"L{count - 1}")   # its levels one up
+            rows[f"{level_name} (= {one_finer}'s L{count - 2})"] = dict(
+                row, mean_active_per_level=[0.0] + list(row["mean_active_per_level"]))
     for row in rows.values():
         row["mean_active_per_level"] = (list(row["mean_active_per_level"]) + [0.0] * count)[:count]
     return rows
@@ -490,8 +488,8 @@ def per_element(cfg):
     run = common.make_run(scene)
     run.advance_to(w["periods"] * theory["period1"])
     cut = run.sim.state.tet_active.to_numpy().astype(bool)
-    per_level = run.sim.stats()["active_per_level"][:count]
-    hanging = run.sim.stats()["hanging"]
+    stats = run.sim.stats()
+    per_level, hanging = stats["active_per_level"][:count], stats["hanging"]
     run.sim.switching = None
     # 6 tets a cube, 2 x 2 cubes across, 8 children a tet: the level and length nearest the cut's count
     level, cubes = min(((L, max(1, round(int(cut.sum()) / (24 * 8 ** L)))) for L in (0, 1)),

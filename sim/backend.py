@@ -184,16 +184,16 @@ def lighten_kernel_debug_info():
     return True
 
 
+# The program init_taichi started last, and with what: a call asking for the same keeps it.
+_started = dict(key=None, runtime=None, info=None)
+
+
 def end_taichi():
     """Ends the running Taichi program, its arrays detached first (sim.arrays.forget_arrays):
     the next init_taichi starts a new one."""
     forget_arrays()
     ti.reset()
     _started.update(key=None, runtime=None, info=None)
-
-
-# The program init_taichi started last, and with what: a call asking for the same keeps it.
-_started = dict(key=None, runtime=None, info=None)
 
 
 def init_taichi(arch="cpu", precision="f32", deterministic=False, cache_dir=None, offline_cache=True, fresh=False):
